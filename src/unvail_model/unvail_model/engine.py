@@ -1,0 +1,270 @@
+"""The direct engine: the model objects of one run wired by plain calls, without ROS.
+
+The ROS graph runs the very same objects (``UeModel`` in the UE nodes, ``UavModel`` and the
+policy in the UAV node, ``EventClock`` and ``RunMetrics`` in the BS node); this module only
+calls them in the order of SPEC.md's event.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from . import rng as rngs
+from .clock import EventClock
+from .config import ScenarioConfig
+from .expert import expert_ue
+from .metrics import EventRecord, FrameMetrics, RunMetrics
+from .orbit import HOVER, movement_rule
+from .policy import ExpertPolicy, Observation, Policy
+from .uav import UavModel
+from .ue import UeModel
+
+__all__ = ["RunResult", "EventSink", "make_ues", "make_uav", "run_direct", "END_REASONS"]
+
+END_REASONS = ("completed", "battery_depleted", "interrupted")
+
+
+@dataclass
+class RunResult:
+    """What one run produced."""
+
+    run: int
+    frames: list[FrameMetrics] = field(default_factory=list)
+    events: int = 0
+    end_reason: str = "completed"
+    longest_session: int = 0
+    end_time: float = 0.0
+
+
+class EventSink(Protocol):
+    """Receives every event of the direct engine (a trace list, a bag writer, ...)."""
+
+    def __call__(self, record: EventRecord, drops: tuple[int, ...]) -> None: ...
+
+
+def make_ues(scenario: ScenarioConfig, run: int, ue_sectors: tuple[int, ...]) -> list[UeModel]:
+    """The UEs of ``run``, each with its own traffic stream."""
+    return [UeModel(ue_id=i, arrival_rate=scenario.arrival_rates[i], sector=ue_sectors[i],
+                    queue_limit=scenario.queue_limit,
+                    packets_per_frame=scenario.packets_per_frame,
+                    service_rate=scenario.service_rate,
+                    rng=rngs.stream(scenario.seed, run, rngs.TRAFFIC + i))
+            for i in range(scenario.ue_count)]
+
+
+def make_uav(scenario: ScenarioConfig, run: int, ue_sectors: tuple[int, ...]) -> UavModel:
+    return UavModel(scenario=scenario, ue_sectors=ue_sectors,
+                    rng=rngs.stream(scenario.seed, run, rngs.BATTERY))
+
+
+def run_direct(scenario: ScenarioConfig, policy: Policy, run: int, frames: int, *,
+               sink: EventSink | None = None,
+               on_frame: Callable[[FrameMetrics], None] | None = None,
+               should_stop: Callable[[], bool] | None = None) -> RunResult:
+    """Run one run of ``frames`` frames; ``sink`` sees every event, ``on_frame`` every frame.
+
+    ``should_stop`` is polled once per frame (at the start of every frame but the first, after
+    the UEs have generated its packets); when it returns true the run ends with
+    ``end_reason = "interrupted"``. A run whose battery reaches zero ends after that event with
+    ``end_reason = "battery_depleted"``.
+
+    Two loops give the same run, event for event: the step-by-step loop calls the model objects
+    exactly as the ROS nodes do (``UeModel.advance_to``/``serve``, ``policy.decide``,
+    ``UavModel.act``/``service_time``, ``RunMetrics.add_event``); the fast loop, taken for the
+    ``ExpertPolicy`` without a ``sink``, reads the same rules from tables the model objects build
+    (see ``_expert_steps``) and hands ``RunMetrics`` a frame's sums at once.
+    """
+    sectors = scenario.sectors_for_run(run)
+    ues = make_ues(scenario, run, sectors)
+    uav = make_uav(scenario, run, sectors)
+    clock = EventClock(scenario, run, frames)
+    metrics = RunMetrics(run, scenario.packet_length)
+    policy.reset(scenario, sectors)
+    result = RunResult(run=run)
+    if sink is None and type(policy) is ExpertPolicy:
+        event, t, result.end_reason = _run_expert(scenario, ues, uav, metrics, clock.total_events,
+                                                  on_frame, should_stop)
+    else:
+        event, t, result.end_reason = _run_steps(scenario, policy, run, sectors, ues, uav,
+                                                 metrics, clock.total_events, sink, on_frame,
+                                                 should_stop)
+    last = metrics.close_frame()
+    if last is not None and on_frame is not None:
+        on_frame(last)
+    clock.time, clock.event = t, event
+    result.frames = metrics.frames
+    result.events = event
+    result.longest_session = metrics.longest_session
+    result.end_time = t
+    return result
+
+
+def _run_steps(scenario: ScenarioConfig, policy: Policy, run: int, sectors: tuple[int, ...],
+               ues: list[UeModel], uav: UavModel, metrics: RunMetrics, total: int,
+               sink: EventSink | None, on_frame: Callable[[FrameMetrics], None] | None,
+               should_stop: Callable[[], bool] | None) -> tuple[int, float, str]:
+    """The step-by-step loop (any policy, any sink): SPEC.md's event through the public
+    methods the ROS nodes call. Returns ``(events, end time, end reason)``."""
+    decide = policy.decide
+    act = uav.act
+    service_time_of = uav.service_time
+    add_event = metrics.add_event
+    delay = scenario.decision_delay
+    epf = scenario.events_per_frame
+    no_drops = (0,) * len(ues)
+    q = [len(ue.queue) for ue in ues]  # queue lengths, kept up to date
+    next_arrival = math.inf  # the earliest pending arrival of any UE
+    t = scenario.start_time
+    event = frame = 0
+    while event < total:
+        if event % epf == 0:
+            frame = event // epf
+            start = 0.0 if frame == 0 else t
+            for ue in ues:
+                ue.start_frame(frame, start)
+            next_arrival = min([ue.next_arrival for ue in ues])
+            if should_stop is not None and event and should_stop():
+                return event, t, "interrupted"
+        if next_arrival < t:
+            drops = tuple([ue.advance_to(t) for ue in ues])
+            next_arrival = min([ue.next_arrival for ue in ues])
+            q = [len(ue.queue) for ue in ues]
+            dropped = sum(drops)
+        else:  # no UE has a packet arriving before t: step 1 would change nothing
+            drops, dropped = no_drops, 0
+        queue_lengths = tuple(q)
+        active = uav.active_ue
+        k, m = decide(Observation(queue_lengths, sectors, uav.sector, active, event))
+        action = act(k, m)
+        demand = ues[k].serve()
+        if demand is None:
+            service = 0.0
+            dt = delay
+        else:
+            service = dt = service_time_of(demand, action.distance)
+            q[k] = len(ues[k].queue)
+        if sink is not None:
+            sink(EventRecord(run, frame, event, t, queue_lengths, active, action.sector_before,
+                             k, m, action.sector, action.distance, demand is not None,
+                             demand if demand is not None else 0.0, service, action.energy,
+                             uav.battery, dropped), drops)
+        t += dt
+        event += 1
+        closed = add_event(frame, dropped, demand is not None, service, action.energy,
+                           action.switched, m != HOVER, uav.battery, t)
+        if closed is not None and on_frame is not None:
+            on_frame(closed)
+        if uav.battery <= 0.0:
+            return event, t, "battery_depleted"
+    return event, t, "completed"
+
+
+def _expert_steps(scenario: ScenarioConfig, uav: UavModel,
+                  ) -> tuple[tuple[tuple[int, float, float, float, bool], ...], ...]:
+    """Steps 3-7 of the expert, tabulated: ``steps[sector][ue]`` is ``(sector after the move,
+    distance penalty, energy if staying, energy if switching, moved)``.
+
+    The move is the expert's (``movement_rule``, as ``ExpertPolicy.decide``); sector, distance,
+    energy and penalty are ``UavModel``'s (``transition``, ``energy_table``, ``penalty_table``),
+    so the fast loop computes nothing these do not.
+    """
+    n = scenario.sector_count
+    steps = []
+    for sector in range(n):
+        row = []
+        for ue, ue_sector in enumerate(uav.ue_sectors):
+            move = movement_rule(sector, ue_sector, n)
+            after, distance = uav.transition(sector, ue, move)
+            stay, switch = uav.energy_table[1 if move != HOVER else 0]
+            row.append((after, uav.penalty_table[distance], stay, switch, move != HOVER))
+        steps.append(tuple(row))
+    return tuple(steps)
+
+
+def _run_expert(scenario: ScenarioConfig, ues: list[UeModel], uav: UavModel,
+                metrics: RunMetrics, total: int,
+                on_frame: Callable[[FrameMetrics], None] | None,
+                should_stop: Callable[[], bool] | None) -> tuple[int, float, str]:
+    """The fast loop: the expert, no sink. The same events as ``_run_steps`` with
+    ``ExpertPolicy`` (a test holds them to it), without per-event objects: UAV state in locals
+    (written back at the end), queue lengths in a list, arrivals looked at only when some UE
+    has a packet arriving before ``t``, and a frame's sums handed to ``RunMetrics.add_frame``.
+    Returns ``(events, end time, end reason)``."""
+    steps = _expert_steps(scenario, uav)
+    limit, margin = scenario.queue_limit, scenario.overflow_margin
+    threshold = scenario.service_threshold
+    delay = scenario.decision_delay
+    epf = scenario.events_per_frame
+    add_frame = metrics.add_frame
+    serves = [ue.serve for ue in ues]
+    order = range(len(ues))
+    q = [len(ue.queue) for ue in ues]
+    sector, active, battery = uav.sector, uav.active_ue, uav.battery
+    t = scenario.start_time
+    event, frame, reason = 0, -1, "completed"
+    closed: FrameMetrics | None = None
+    while event < total:
+        frame += 1
+        start = 0.0 if frame == 0 else t
+        for ue in ues:
+            ue.start_frame(frame, start)
+        next_arrival = min([ue.next_arrival for ue in ues])
+        if should_stop is not None and event and should_stop():
+            reason = "interrupted"
+            break
+        if closed is not None and on_frame is not None:
+            on_frame(closed)  # after should_stop, as the step-by-step loop does
+        first = event
+        stop = min(event + epf, total)
+        delivered = dropped = moves = 0
+        service_sum = energy_sum = 0.0
+        switch_offsets: list[int] = []
+        while event < stop:
+            # 1. arrivals
+            if next_arrival < t:
+                for i in order:
+                    ue = ues[i]
+                    if ue.next_arrival < t:
+                        dropped += ue.advance_to(t)
+                        q[i] = len(ue.queue)
+                next_arrival = min([ue.next_arrival for ue in ues])
+            # 2-3. observation, decision
+            k = expert_ue(q, active, limit, margin, threshold)
+            # 4-6. energy, move, distance
+            after, penalty, stay, switch, moved = steps[sector][k]
+            if k != active:
+                energy = switch
+                switch_offsets.append(event - first)
+            else:
+                energy = stay
+            left = battery - energy
+            battery = left if left > 0.0 else 0.0  # max(0.0, left), as UavModel.act
+            if moved:
+                moves += 1
+            sector, active = after, k
+            # 7. service
+            if q[k]:
+                service = serves[k]() * penalty
+                q[k] -= 1
+                delivered += 1
+                service_sum += service
+                t += service
+            else:
+                t += delay
+            energy_sum += energy
+            event += 1
+            if battery <= 0.0:
+                reason = "battery_depleted"
+                break
+        closed = add_frame(frame, events=event - first, delivered=delivered, dropped=dropped,
+                           service_time=service_sum, energy=energy_sum,
+                           switch_offsets=switch_offsets, moves=moves, battery=battery, time=t)
+        if reason != "completed":
+            break
+    if closed is not None and on_frame is not None:
+        on_frame(closed)
+    uav.sector, uav.active_ue, uav.battery = sector, active, battery
+    return event, t, reason

@@ -1,0 +1,145 @@
+"""Byte-exact CDR encoding of the graph's messages, shared by the nodes and the direct engine.
+
+The nodes publish these bytes directly (``Publisher.publish(bytes)``) and subscribe with
+``raw=True``, which skips rclpy's per-message Python conversion; the direct engine writes the very
+same bytes into its bags. Tests check every encoder against ``rclpy.serialization`` and rosbags.
+
+Layout (little-endian CDR, as ROS 2 writes it): a 4-byte encapsulation header, then the fields
+with natural alignment counted from the end of the header.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+
+from .topics import Record
+
+__all__ = ["RecordCodec", "encode_clock", "decode_clock", "encode_point_stamped",
+           "encode_pose_stamped", "encode_battery_state", "CodecError"]
+
+_HEADER = b"\x00\x01\x00\x00"
+
+
+class CodecError(ValueError):
+    """A message's bytes do not have the layout this codec expects."""
+
+
+def _string(s: str, offset: int) -> tuple[bytes, int]:
+    """CDR string at ``offset`` (from the header end): uint32 length incl. NUL, bytes, NUL."""
+    pad = (-offset) % 4
+    raw = s.encode() + b"\x00"
+    return b"\x00" * pad + struct.pack("<I", len(raw)) + raw, offset + pad + 4 + len(raw)
+
+
+class RecordCodec:
+    """Encoder/decoder of one protocol topic's ``Float64MultiArray`` records."""
+
+    __slots__ = ("record", "n", "_prefix", "_struct", "_data_start")
+
+    def __init__(self, record: Record) -> None:
+        self.record = record
+        self.n = len(record.fields)
+        body = struct.pack("<I", 1)                      # layout.dim: one dimension
+        label, off = _string(record.label, 4)
+        body += label
+        pad = (-off) % 4
+        body += b"\x00" * pad + struct.pack("<III", self.n, self.n, 0)  # size, stride, offset
+        off += pad + 12
+        body += struct.pack("<I", self.n)                # data: sequence length
+        off += 4
+        pad = (-off) % 8
+        body += b"\x00" * pad
+        self._prefix = _HEADER + body
+        self._data_start = len(self._prefix)
+        self._struct = struct.Struct(f"<{self.n}d")
+
+    def encode(self, values: Sequence[float]) -> bytes:
+        return self._prefix + self._struct.pack(*values)
+
+    def decode(self, data: bytes | memoryview) -> tuple[float, ...]:
+        """The record's values; raises ``CodecError`` if the bytes are not this record."""
+        if len(data) != self._data_start + 8 * self.n or \
+                bytes(data[:self._data_start]) != self._prefix:
+            raise CodecError(f"message is not a {self.record.topic} record with fields "
+                             f"{self.record.label!r} ({len(data)} bytes)")
+        return self._struct.unpack_from(data, self._data_start)
+
+    def decode_unchecked(self, data: bytes | memoryview) -> tuple[float, ...]:
+        """Fast path for bytes from a trusted publisher of the same layout."""
+        return self._struct.unpack_from(data, self._data_start)
+
+    @property
+    def data_offset(self) -> int:
+        """Byte offset of the first float64 value in an encoded message."""
+        return self._data_start
+
+    @property
+    def size(self) -> int:
+        return self._data_start + 8 * self.n
+
+
+def _time(ns: int) -> tuple[int, int]:
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def encode_clock(ns: int) -> bytes:
+    """``rosgraph_msgs/msg/Clock`` at ``ns`` nanoseconds."""
+    return _HEADER + struct.pack("<iI", *_time(ns))
+
+
+def decode_clock(data: bytes | memoryview) -> int:
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _header(ns: int, frame_id: str) -> tuple[bytes, int]:
+    body = struct.pack("<iI", *_time(ns))
+    s, off = _string(frame_id, 8)
+    return body + s, off
+
+
+def encode_point_stamped(ns: int, frame_id: str, x: float, y: float, z: float) -> bytes:
+    """``geometry_msgs/msg/PointStamped``."""
+    head, off = _header(ns, frame_id)
+    pad = (-off) % 8
+    return _HEADER + head + b"\x00" * pad + struct.pack("<3d", x, y, z)
+
+
+def encode_pose_stamped(ns: int, frame_id: str, x: float, y: float, z: float,
+                        yaw: float) -> bytes:
+    """``geometry_msgs/msg/PoseStamped`` with orientation a rotation of ``yaw`` about z."""
+    head, off = _header(ns, frame_id)
+    pad = (-off) % 8
+    return (_HEADER + head + b"\x00" * pad +
+            struct.pack("<7d", x, y, z, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+
+
+# sensor_msgs/BatteryState constants
+POWER_SUPPLY_STATUS_DISCHARGING = 2
+POWER_SUPPLY_HEALTH_GOOD = 1
+POWER_SUPPLY_HEALTH_DEAD = 4
+POWER_SUPPLY_TECHNOLOGY_LIPO = 3
+
+
+def encode_battery_state(ns: int, frame_id: str, percentage: float, present: bool = True,
+                         location: str = "uav") -> bytes:
+    """``sensor_msgs/msg/BatteryState``: only ``percentage`` (0..1) is known; the other
+    measurements are NaN, as the message's documentation asks for unknown values."""
+    head, off = _header(ns, frame_id)
+    nan = math.nan
+    pad = (-off) % 4
+    body = head + b"\x00" * pad + struct.pack("<7f", nan, nan, nan, nan, nan, nan, percentage)
+    off += pad + 28
+    health = POWER_SUPPLY_HEALTH_GOOD if percentage > 0 else POWER_SUPPLY_HEALTH_DEAD
+    body += struct.pack("<BBB?", POWER_SUPPLY_STATUS_DISCHARGING, health,
+                        POWER_SUPPLY_TECHNOLOGY_LIPO, present)
+    off += 4
+    body += struct.pack("<II", 0, 0)      # cell_voltage[], cell_temperature[]
+    off += 8
+    s, off = _string(location, off)
+    body += s
+    s, off = _string("", off)
+    body += s
+    return _HEADER + body

@@ -1,0 +1,144 @@
+"""Every topic of the graph: name, message type and field layout, declared once.
+
+The lockstep protocol topics carry ``std_msgs/msg/Float64MultiArray`` records: a 1-D array whose
+single ``layout.dim`` is labelled with the record's field names (``"run,frame,event,time,..."``;
+``name[N]`` marks an N-value field), so every ROS tool shows what each value means and a reader
+needs nothing from this project. Each record starts with ``run, frame, event, time``: nothing
+downstream depends on timing. See docs/interfaces.md for the full table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = [
+    "Record",
+    "CLOCK",
+    "TICK",
+    "X2",
+    "RELAY",
+    "FRAME_METRICS",
+    "UAV_POSE",
+    "UAV_BATTERY",
+    "bsr_topic",
+    "grant_topic",
+    "uplink_topic",
+    "ue_pose_topic",
+    "BSR_FIELDS",
+    "GRANT_FIELDS",
+    "UPLINK_FIELDS",
+    "TICK_FIELDS",
+    "RELAY_FIELDS",
+    "x2_fields",
+    "frame_metrics_fields",
+    "protocol_topics",
+    "all_topics",
+    "FLOAT64_MULTI_ARRAY",
+    "CLOCK_TYPE",
+    "POSE_STAMPED",
+    "POINT_STAMPED",
+    "BATTERY_STATE",
+    "CELL_FRAME",
+    "msg_class",
+]
+
+FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POINT_STAMPED = "geometry_msgs/msg/PointStamped"
+BATTERY_STATE = "sensor_msgs/msg/BatteryState"
+
+#: The fixed frame of every position: origin at the damaged BS, x east, y north, z up (metres).
+CELL_FRAME = "cell"
+
+CLOCK = "/clock"
+TICK = "/bs/tick"
+X2 = "/x2/scheduling"
+RELAY = "/uav/relay"
+FRAME_METRICS = "/bs/frame_metrics"
+UAV_POSE = "/uav/pose"
+UAV_BATTERY = "/uav/battery"
+
+
+def bsr_topic(ue: int) -> str:
+    return f"/ue_{ue}/bsr"
+
+
+def grant_topic(ue: int) -> str:
+    return f"/ue_{ue}/grant"
+
+
+def uplink_topic(ue: int) -> str:
+    return f"/ue_{ue}/uplink"
+
+
+def ue_pose_topic(ue: int) -> str:
+    return f"/ue_{ue}/pose"
+
+
+INDEX = ("run", "frame", "event", "time")
+TICK_FIELDS = INDEX
+BSR_FIELDS = (*INDEX, "ue", "queue_length", "dropped", "generated", "sector")
+GRANT_FIELDS = (*INDEX, "ue", "move", "uav_sector")
+UPLINK_FIELDS = (*INDEX, "ue", "has_packet", "service_demand")
+RELAY_FIELDS = (*INDEX, "ue", "move", "active_ue", "uav_sector_before", "uav_sector",
+                "distance", "delivered", "service_demand", "service_time", "energy",
+                "switched", "battery")
+
+
+def x2_fields(ue_count: int) -> tuple[str, ...]:
+    """X2 scheduling information: every UE's BSR and sector, gathered by the BS."""
+    return (*INDEX, "ue_count", *(f"queue_length_{i}" for i in range(ue_count)),
+            *(f"sector_{i}" for i in range(ue_count)), "dropped")
+
+
+def frame_metrics_fields() -> tuple[str, ...]:
+    from unvail_model.metrics import FRAME_COLUMNS
+
+    return FRAME_COLUMNS
+
+
+@dataclass(frozen=True)
+class Record:
+    """A protocol topic: its name and the fields of its ``Float64MultiArray`` record."""
+
+    topic: str
+    fields: tuple[str, ...]
+    msgtype: str = FLOAT64_MULTI_ARRAY
+
+    @property
+    def label(self) -> str:
+        return ",".join(self.fields)
+
+    def index(self, name: str) -> int:
+        return self.fields.index(name)
+
+
+def protocol_topics(ue_count: int) -> list[Record]:
+    """The lockstep topics, in the order an event uses them."""
+    out = [Record(TICK, TICK_FIELDS)]
+    out += [Record(bsr_topic(i), BSR_FIELDS) for i in range(ue_count)]
+    out.append(Record(X2, x2_fields(ue_count)))
+    out += [Record(grant_topic(i), GRANT_FIELDS) for i in range(ue_count)]
+    out += [Record(uplink_topic(i), UPLINK_FIELDS) for i in range(ue_count)]
+    out.append(Record(RELAY, RELAY_FIELDS))
+    out.append(Record(FRAME_METRICS, frame_metrics_fields()))
+    return out
+
+
+def all_topics(ue_count: int) -> dict[str, str]:
+    """Every topic the graph publishes, with its message type."""
+    out = {CLOCK: CLOCK_TYPE}
+    out.update({r.topic: r.msgtype for r in protocol_topics(ue_count)})
+    out[UAV_POSE] = POSE_STAMPED
+    out[UAV_BATTERY] = BATTERY_STATE
+    out.update({ue_pose_topic(i): POINT_STAMPED for i in range(ue_count)})
+    return out
+
+
+def msg_class(msgtype: str) -> type:
+    """The rclpy message class of ``msgtype`` (``pkg/msg/Name``), imported on demand."""
+    import importlib
+
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)

@@ -1,0 +1,132 @@
+"""The UAV node: chooses the UE to serve with a pluggable policy and relays its packets.
+
+Subscribes the X2 scheduling information (``/x2/scheduling``: every UE's buffer status and
+sector), asks its policy for ``(ue, move)``, charges energy and moves (``unvail_model.UavModel``),
+grants the UE (``/ue_<k>/grant``), receives its packet (``/ue_<k>/uplink``) and relays it to the
+BS (``/uav/relay``). Publishes ``/uav/pose`` and ``/uav/battery`` every ``telemetry_period``
+events. The policy is the ``policy`` parameter (``expert``, ``bc`` with ``model_path``, or a
+baseline); any object with ``reset`` and ``decide`` plugs in without touching this node.
+
+    ros2 run unvail_uav uav_node --ros-args --params-file config/paper.yaml -p policy:=expert
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from unvail_model import rng as rngs
+from unvail_model.errors import ConfigError
+from unvail_model.policy import Observation, Policy
+from unvail_model.uav import Action, UavModel
+from unvail_ros import topics
+from unvail_ros.codec import RecordCodec
+from unvail_ros.node_main import run_node
+from unvail_ros.params import declare, declare_scenario, get
+from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
+from unvail_ros.telemetry import is_telemetry_event, uav_battery, uav_pose
+
+__all__ = ["UavNode", "main"]
+
+
+class UavNode(Node):
+    """The UAV. ``policy`` may also be passed in directly (tests, the evaluation harness)."""
+
+    def __init__(self, *, node_name: str = "uav", context: Context | None = None,
+                 parameter_overrides: list[Parameter] | None = None,
+                 policy: Policy | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides,
+                         automatically_declare_parameters_from_overrides=False, **kwargs)
+        declare(self, "policy", "expert",
+                "scheduler: expert, bc (needs model_path), max_queue, round_robin")
+        declare(self, "model_path", "", "checkpoint folder of the bc policy")
+        declare(self, "telemetry_period", 10,
+                "publish pose and battery every this many events; 0: off")
+        self.scenario = s = declare_scenario(self)
+        self.n = s.ue_count
+        self.telemetry_period = int(get(self, "telemetry_period"))
+        if self.telemetry_period < 0:
+            raise ConfigError(f"parameter 'telemetry_period' = {self.telemetry_period} is "
+                              "invalid: allowed >= 0 (0 turns telemetry off)")
+        if policy is None:
+            from unvail_policy import make_policy
+
+            name = str(get(self, "policy"))
+            model_path = str(get(self, "model_path")) or None
+            policy = make_policy(name, model_path=model_path)
+        self.policy = policy
+        self.uav: UavModel | None = None
+        self.run = -1
+        self.ue_sectors: tuple[int, ...] = ()
+        self._initial_battery = 0.0
+        self._pending: tuple[float, float, float, float, int, Action] | None = None
+        fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
+        self._x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(self.n)))
+        self._grant = RecordCodec(topics.Record(topics.grant_topic(0), topics.GRANT_FIELDS))
+        self._uplink = RecordCodec(topics.Record(topics.uplink_topic(0), topics.UPLINK_FIELDS))
+        self._relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS))
+        self.grant_pubs = [self.create_publisher(fma, topics.grant_topic(i), PROTOCOL_QOS)
+                           for i in range(self.n)]
+        self.relay_pub = self.create_publisher(fma, topics.RELAY, PROTOCOL_QOS)
+        self.pose_pub = self.create_publisher(topics.msg_class(topics.POSE_STAMPED),
+                                              topics.UAV_POSE, TELEMETRY_QOS)
+        self.battery_pub = self.create_publisher(topics.msg_class(topics.BATTERY_STATE),
+                                                 topics.UAV_BATTERY, TELEMETRY_QOS)
+        self.create_subscription(fma, topics.X2, self.on_x2, PROTOCOL_QOS, raw=True)
+        for i in range(self.n):
+            self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
+                                     PROTOCOL_QOS, raw=True)
+
+    def _start_run(self, run: int, sectors: tuple[int, ...]) -> None:
+        s = self.scenario
+        self.run = run
+        self.ue_sectors = sectors
+        self.uav = UavModel(scenario=s, ue_sectors=sectors,
+                            rng=rngs.stream(s.seed, run, rngs.BATTERY))
+        self._initial_battery = self.uav.battery
+        self.policy.reset(s, sectors)
+
+    def on_x2(self, data: bytes) -> None:
+        v = self._x2.decode_unchecked(data)
+        run_f, frame_f, event_f, t = v[0], v[1], v[2], v[3]
+        n = self.n
+        queue_lengths = tuple([int(x) for x in v[5:5 + n]])
+        run, event = int(run_f), int(event_f)
+        if run != self.run or event == 0:
+            self._start_run(run, tuple([int(x) for x in v[5 + n:5 + 2 * n]]))
+        uav = self.uav
+        assert uav is not None
+        active = uav.active_ue
+        k, m = self.policy.decide(
+            Observation(queue_lengths, self.ue_sectors, uav.sector, active, event))
+        action = uav.act(k, m)
+        self._pending = (run_f, frame_f, event_f, t, active, action)
+        self.grant_pubs[k].publish(self._grant.encode(
+            (run_f, frame_f, event_f, t, k, m, action.sector)))
+        if is_telemetry_event(event, self.telemetry_period):
+            s = self.scenario
+            self.pose_pub.publish(uav_pose(s, run, t, action.sector))
+            self.battery_pub.publish(uav_battery(run, t, uav.battery, self._initial_battery))
+
+    def on_uplink(self, data: bytes) -> None:
+        _r, _f, _e, _t, ue, has_packet, demand = self._uplink.decode_unchecked(data)
+        pending, uav = self._pending, self.uav
+        assert pending is not None and uav is not None
+        run_f, frame_f, event_f, t, active, a = pending
+        self._pending = None
+        delivered = has_packet > 0.5
+        service = uav.service_time(demand, a.distance) if delivered else 0.0
+        self.relay_pub.publish(self._relay.encode(
+            (run_f, frame_f, event_f, t, a.ue, a.move, active, a.sector_before, a.sector,
+             a.distance, 1.0 if delivered else 0.0, demand, service, a.energy,
+             1.0 if a.switched else 0.0, uav.battery)))
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run_node(UavNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""UnVAIL node package."""

@@ -1,0 +1,131 @@
+"""The UE node: one UE's traffic and FIFO queue (``unvail_model.UeModel``) on the graph.
+
+Subscribes ``/bs/tick`` (an event starts: enqueue arrivals, report the buffer status on
+``/ue_<i>/bsr``) and ``/ue_<i>/grant`` (the UAV serves this UE: send the head packet on
+``/ue_<i>/uplink``). Publishes ``/ue_<i>/pose`` every ``telemetry_period`` events.
+
+    ros2 run unvail_ue ue_node --ros-args --params-file config/paper.yaml -p ue_id:=3 \
+        -r __node:=ue_3
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from unvail_model import rng as rngs
+from unvail_model.errors import ConfigError
+from unvail_model.ue import UeMobility, UeModel
+from unvail_ros import topics
+from unvail_ros.codec import RecordCodec
+from unvail_ros.node_main import run_node
+from unvail_ros.params import declare, declare_scenario, get
+from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
+from unvail_ros.telemetry import is_telemetry_event, ue_pose
+
+__all__ = ["UeNode", "main"]
+
+
+class UeNode(Node):
+    """One UE. Its model is rebuilt, from the run's own random stream, when a run starts."""
+
+    def __init__(self, *, node_name: str = "ue_node", context: Context | None = None,
+                 parameter_overrides: list[Parameter] | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides,
+                         automatically_declare_parameters_from_overrides=False, **kwargs)
+        declare(self, "ue_id", 0, "this UE's id, 0..ue_count-1")
+        declare(self, "arrival_rate", 0.0,
+                "this UE's arrival rate, packets/s; 0 takes arrival_rates[ue_id]")
+        declare(self, "sector", -1, "this UE's sector; -1 takes ue_sectors[ue_id]")
+        declare(self, "telemetry_period", 10, "publish the pose every this many events; 0: off")
+        self.scenario = declare_scenario(self)
+        self.ue_id = int(get(self, "ue_id"))
+        n = self.scenario.ue_count
+        if not 0 <= self.ue_id < n:
+            raise ConfigError(f"parameter 'ue_id' = {self.ue_id} is invalid: allowed 0 to "
+                              f"ue_count - 1 = {n - 1}")
+        rate = float(get(self, "arrival_rate"))
+        if rate < 0:
+            raise ConfigError(f"parameter 'arrival_rate' = {rate} is invalid: allowed > 0, "
+                              "or 0 to take arrival_rates[ue_id]")
+        self.arrival_rate = rate or self.scenario.arrival_rates[self.ue_id]
+        sector = int(get(self, "sector"))
+        if sector >= self.scenario.sector_count or sector < -1:
+            raise ConfigError(f"parameter 'sector' = {sector} is invalid: allowed 0 to "
+                              f"{self.scenario.sector_count - 1}, or -1 for ue_sectors[ue_id]")
+        self._sector_override = sector
+        self.telemetry_period = int(get(self, "telemetry_period"))
+        if self.telemetry_period < 0:
+            raise ConfigError(f"parameter 'telemetry_period' = {self.telemetry_period} is "
+                              "invalid: allowed >= 0 (0 turns telemetry off)")
+        self.model: UeModel | None = None
+        self.mobility: UeMobility | None = None
+        self.run = -1
+        i = self.ue_id
+        self._tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS))
+        self._grant = RecordCodec(topics.Record(topics.grant_topic(i), topics.GRANT_FIELDS))
+        self._bsr = RecordCodec(topics.Record(topics.bsr_topic(i), topics.BSR_FIELDS))
+        self._uplink = RecordCodec(topics.Record(topics.uplink_topic(i), topics.UPLINK_FIELDS))
+        self.bsr_pub = self.create_publisher(topics.msg_class(topics.FLOAT64_MULTI_ARRAY),
+                                             topics.bsr_topic(i), PROTOCOL_QOS)
+        self.uplink_pub = self.create_publisher(topics.msg_class(topics.FLOAT64_MULTI_ARRAY),
+                                                topics.uplink_topic(i), PROTOCOL_QOS)
+        self.pose_pub = self.create_publisher(topics.msg_class(topics.POINT_STAMPED),
+                                              topics.ue_pose_topic(i), TELEMETRY_QOS)
+        self.create_subscription(topics.msg_class(topics.FLOAT64_MULTI_ARRAY), topics.TICK,
+                                 self.on_tick, PROTOCOL_QOS, raw=True)
+        self.create_subscription(topics.msg_class(topics.FLOAT64_MULTI_ARRAY),
+                                 topics.grant_topic(i), self.on_grant, PROTOCOL_QOS, raw=True)
+
+    @property
+    def sector(self) -> int:
+        if self._sector_override >= 0:
+            return self._sector_override
+        return self.scenario.sectors_for_run(max(self.run, 0))[self.ue_id]
+
+    def _start_run(self, run: int) -> None:
+        s, i = self.scenario, self.ue_id
+        self.run = run
+        self.model = UeModel(ue_id=i, arrival_rate=self.arrival_rate, sector=self.sector,
+                             queue_limit=s.queue_limit, packets_per_frame=s.packets_per_frame,
+                             service_rate=s.service_rate,
+                             rng=rngs.stream(s.seed, run, rngs.TRAFFIC + i))
+        self.mobility = UeMobility(sector=self.sector, sector_count=s.sector_count,
+                                   cell_radius=s.cell_radius, sigma=s.mobility_sigma,
+                                   rng=rngs.stream(s.seed, run, rngs.MOBILITY + i))
+
+    def on_tick(self, data: bytes) -> None:
+        run_f, frame_f, event_f, t = self._tick.decode_unchecked(data)
+        run, frame, event = int(run_f), int(frame_f), int(event_f)
+        if run != self.run or event == 0:
+            self._start_run(run)
+        model = self.model
+        assert model is not None
+        if event % self.scenario.events_per_frame == 0:
+            model.start_frame(frame, 0.0 if frame == 0 else t)
+        drops = model.advance_to(t)
+        self.bsr_pub.publish(self._bsr.encode(
+            (run_f, frame_f, event_f, t, self.ue_id, len(model.queue), drops, model.generated,
+             model.sector)))
+        if is_telemetry_event(event, self.telemetry_period):
+            assert self.mobility is not None
+            x, y = self.mobility.advance_to(t)
+            self.pose_pub.publish(ue_pose(run, t, x, y))
+
+    def on_grant(self, data: bytes) -> None:
+        run_f, frame_f, event_f, t, _ue, _move, _sector = self._grant.decode_unchecked(data)
+        assert self.model is not None
+        demand = self.model.serve()
+        self.uplink_pub.publish(self._uplink.encode(
+            (run_f, frame_f, event_f, t, self.ue_id, 0.0 if demand is None else 1.0,
+             0.0 if demand is None else demand)))
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run_node(UeNode, args))
+
+
+if __name__ == "__main__":
+    main()
