@@ -267,6 +267,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
     from unvail_bs.bs_node import BsNode
+    from unvail_ros.node_main import spin_until_done
     from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
 
@@ -302,7 +303,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
         executor = EventsExecutor(context=context)
         for n in nodes:
             executor.add_node(n)
-        executor.spin_until_future_complete(bs.done)
+        spin_until_done(executor, bs.done)
         if bs.exit_code == 3:
             raise RunnerError("the in-process graph never became ready: "
                               + "; ".join(bs.missing_matches()[:5]))

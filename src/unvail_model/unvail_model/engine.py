@@ -3,6 +3,13 @@
 The ROS graph runs the very same objects (``UeModel`` in the UE nodes, ``UavModel`` and the
 policy in the UAV node, ``EventClock`` and ``RunMetrics`` in the BS node); this module only
 calls them in the order of SPEC.md's event.
+
+It has two loops that give identical runs (tests/test_model_engine_reference.py holds both to
+stored hashes): ``_run_steps``, which calls the objects' public methods event by event as the
+nodes do (any policy, and any sink), and ``_run_expert``, the fast loop (``ExpertPolicy``, no
+sink: about 5x faster), which reads the UAV's arithmetic from ``UavModel``'s tables, the
+expert's rule from ``expert_ue`` and the UEs' queues through ``UeModel``, and keeps the rest in
+local variables.
 """
 
 from __future__ import annotations
@@ -201,6 +208,7 @@ def _run_expert(scenario: ScenarioConfig, ues: list[UeModel], uav: UavModel,
     add_frame = metrics.add_frame
     serves = [ue.serve for ue in ues]
     order = range(len(ues))
+    inf = math.inf
     q = [len(ue.queue) for ue in ues]
     sector, active, battery = uav.sector, uav.active_ue, uav.battery
     t = scenario.start_time
@@ -219,29 +227,30 @@ def _run_expert(scenario: ScenarioConfig, ues: list[UeModel], uav: UavModel,
             on_frame(closed)  # after should_stop, as the step-by-step loop does
         first = event
         stop = min(event + epf, total)
-        delivered = dropped = moves = 0
+        idle = dropped = moves = 0  # idle: events that found the chosen queue empty
         service_sum = energy_sum = 0.0
-        switch_offsets: list[int] = []
-        while event < stop:
+        switches: list[int] = []  # the events that switched UE
+        for event in range(first, stop):  # event is read after the loop
             # 1. arrivals
             if next_arrival < t:
+                next_arrival = inf
                 for i in order:
                     ue = ues[i]
                     if ue.next_arrival < t:
                         dropped += ue.advance_to(t)
                         q[i] = len(ue.queue)
-                next_arrival = min([ue.next_arrival for ue in ues])
+                    if ue.next_arrival < next_arrival:
+                        next_arrival = ue.next_arrival
             # 2-3. observation, decision
             k = expert_ue(q, active, limit, margin, threshold)
             # 4-6. energy, move, distance
             after, penalty, stay, switch, moved = steps[sector][k]
             if k != active:
                 energy = switch
-                switch_offsets.append(event - first)
+                switches.append(event)
             else:
                 energy = stay
-            left = battery - energy
-            battery = left if left > 0.0 else 0.0  # max(0.0, left), as UavModel.act
+            battery -= energy
             if moved:
                 moves += 1
             sector, active = after, k
@@ -249,19 +258,21 @@ def _run_expert(scenario: ScenarioConfig, ues: list[UeModel], uav: UavModel,
             if q[k]:
                 service = serves[k]() * penalty
                 q[k] -= 1
-                delivered += 1
                 service_sum += service
                 t += service
             else:
+                idle += 1
                 t += delay
             energy_sum += energy
-            event += 1
-            if battery <= 0.0:
+            if battery <= 0.0:  # max(0.0, battery - energy) as UavModel.act, then the end
+                battery = 0.0
                 reason = "battery_depleted"
                 break
-        closed = add_frame(frame, events=event - first, delivered=delivered, dropped=dropped,
-                           service_time=service_sum, energy=energy_sum,
-                           switch_offsets=switch_offsets, moves=moves, battery=battery, time=t)
+        event += 1
+        closed = add_frame(frame, events=event - first, delivered=event - first - idle,
+                           dropped=dropped, service_time=service_sum, energy=energy_sum,
+                           switch_offsets=[e - first for e in switches], moves=moves,
+                           battery=battery, time=t)
         if reason != "completed":
             break
     if closed is not None and on_frame is not None:

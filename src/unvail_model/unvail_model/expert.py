@@ -12,7 +12,10 @@ NO_ACTIVE_UE = -1
 
 def argmax_lowest(values: Sequence[int]) -> int:
     """Index of the largest value; ties go to the lowest index."""
-    top = max(values)
+    top = values[0]
+    for v in values:
+        if v > top:
+            top = v
     try:
         return values.index(top)  # the first occurrence: the lowest index on ties
     except AttributeError:  # a sequence without .index (a numpy array, say)
@@ -36,10 +39,14 @@ def expert_ue(queue_lengths: Sequence[int], active_ue: int, queue_limit: int = 2
     3. every ``q_i < service_threshold``: ``p`` (stay);
     4. ``q_k == 0``: ``argmax q``.
     """
-    top = max(queue_lengths)
+    # argmax_lowest, inlined, as this runs every event (a loop beats max() for a few UEs)
+    top = queue_lengths[0]
+    for q in queue_lengths:
+        if q > top:
+            top = q
     try:
-        best = queue_lengths.index(top)  # argmax_lowest, inlined: this runs every event
-    except AttributeError:
+        best = queue_lengths.index(top)
+    except AttributeError:  # no .index (a numpy array, say)
         best = argmax_lowest(queue_lengths)
     if active_ue < 0:
         return best

@@ -144,11 +144,11 @@ class RunMetrics:
         session = self._session + first  # the session running into this frame continues
         longest = max(self.longest_session, session)
         frame_longest = first
-        ends = list(switch_offsets[1:])
-        ends.append(events)
-        for start, end in zip(switch_offsets, ends, strict=True):
-            if end - start > frame_longest:
-                frame_longest = end - start
+        if switch_offsets:  # the sessions that start at a switch, each up to the next one
+            ends = [*switch_offsets[1:], events]
+            for start, end in zip(switch_offsets, ends, strict=True):
+                if end - start > frame_longest:
+                    frame_longest = end - start
         if frame_longest > longest:
             longest = frame_longest
         self.longest_session = longest

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
 
 from .topics import Record
 
 __all__ = ["RecordCodec", "encode_clock", "decode_clock", "encode_point_stamped",
-           "encode_pose_stamped", "encode_battery_state", "CodecError"]
+           "encode_pose_stamped", "encode_battery_state", "CodecError", "raw_publish"]
 
 _HEADER = b"\x00\x01\x00\x00"
 
@@ -70,6 +72,32 @@ class RecordCodec:
         """Fast path for bytes from a trusted publisher of the same layout."""
         return self._struct.unpack_from(data, self._data_start)
 
+    def packer(self) -> Callable[..., bytes]:
+        """``pack(*values)``: the same bytes as ``encode(values)`` in one C call (the prefix is
+        a ``{k}s`` field of one ``Struct``, bound with ``functools.partial``)."""
+        return partial(struct.Struct(f"<{self._data_start}s{self.n}d").pack, self._prefix)
+
+    def unpacker(self, fields: Sequence[str] | None = None) -> Callable[[bytes], tuple[float, ...]]:
+        """``unpack(message)``: the values of ``fields`` (all by default; a selection must be
+        in record order), skipping the rest with pad bytes, in one C call. Raises
+        ``struct.error`` if the message is not exactly this record's size."""
+        names = self.record.fields
+        if fields is None:
+            return struct.Struct(f"<{self._data_start}x{self.n}d").unpack
+        at = [names.index(f) for f in fields]
+        if at != sorted(set(at)):
+            raise ValueError(f"fields {tuple(fields)} must be distinct and in record order "
+                             f"{names}")
+        fmt, pos = f"<{self._data_start}x", 0
+        for i in at:
+            if i > pos:
+                fmt += f"{8 * (i - pos)}x"
+            fmt += "d"
+            pos = i + 1
+        if pos < self.n:
+            fmt += f"{8 * (self.n - pos)}x"
+        return struct.Struct(fmt).unpack
+
     @property
     def data_offset(self) -> int:
         """Byte offset of the first float64 value in an encoded message."""
@@ -78,6 +106,16 @@ class RecordCodec:
     @property
     def size(self) -> int:
         return self._data_start + 8 * self.n
+
+
+def raw_publish(publisher: Any) -> Callable[[bytes], None]:
+    """The C-level ``publish_raw`` of an rclpy ``Publisher``, for encoded bytes.
+
+    ``Publisher.publish`` checks the argument's type and guards the handle on every call (a
+    microsecond or two of Python per message); the nodes publish only bytes from these codecs
+    and only from their executor's thread, while the publisher lives, so they skip both.
+    """
+    return publisher.handle.publish_raw
 
 
 def _time(ns: int) -> tuple[int, int]:

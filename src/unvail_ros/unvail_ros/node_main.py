@@ -10,7 +10,15 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from unvail_model.errors import UnvailError
 
-__all__ = ["run_node"]
+__all__ = ["run_node", "spin_until_done"]
+
+
+def spin_until_done(executor: object, future: object, poll: float = 0.25) -> None:
+    """Spin until ``future`` is done. rclpy 7.1.6's EventsExecutor does not return from
+    ``spin_until_future_complete`` without a timeout when a timer callback completes the
+    future, so spin in bounded slices."""
+    while not future.done():  # type: ignore[attr-defined]
+        executor.spin_until_future_complete(future, timeout_sec=poll)  # type: ignore[attr-defined]
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
@@ -34,7 +42,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         executor.add_node(node)
         done = getattr(node, "done", None)
         if done is not None:
-            executor.spin_until_future_complete(done)
+            spin_until_done(executor, done)
             code = int(getattr(node, "exit_code", 0))
         else:
             executor.spin()

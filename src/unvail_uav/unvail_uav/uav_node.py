@@ -22,11 +22,12 @@ from unvail_model.errors import ConfigError
 from unvail_model.policy import Observation, Policy
 from unvail_model.uav import Action, UavModel
 from unvail_ros import topics
-from unvail_ros.codec import RecordCodec
+from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
-from unvail_ros.telemetry import is_telemetry_event, uav_battery, uav_pose
+from unvail_ros.sim_time import use_raw_clock
+from unvail_ros.telemetry import uav_battery, uav_pose
 
 __all__ = ["UavNode", "main"]
 
@@ -63,21 +64,31 @@ class UavNode(Node):
         self._initial_battery = 0.0
         self._pending: tuple[float, float, float, float, int, Action] | None = None
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
-        self._x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(self.n)))
-        self._grant = RecordCodec(topics.Record(topics.grant_topic(0), topics.GRANT_FIELDS))
-        self._uplink = RecordCodec(topics.Record(topics.uplink_topic(0), topics.UPLINK_FIELDS))
-        self._relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS))
+        n = self.n
+        # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
+        self._unpack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).unpacker()
+        self._unpack_uplink = RecordCodec(topics.Record(
+            topics.uplink_topic(0), topics.UPLINK_FIELDS)).unpacker(("has_packet",
+                                                                     "service_demand"))
+        self._pack_grant = RecordCodec(topics.Record(topics.grant_topic(0),
+                                                     topics.GRANT_FIELDS)).packer()
+        self._pack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)).packer()
+        self._queues = slice(5, 5 + n)
+        self._sectors = slice(5 + n, 5 + 2 * n)
         self.grant_pubs = [self.create_publisher(fma, topics.grant_topic(i), PROTOCOL_QOS)
-                           for i in range(self.n)]
+                           for i in range(n)]
         self.relay_pub = self.create_publisher(fma, topics.RELAY, PROTOCOL_QOS)
         self.pose_pub = self.create_publisher(topics.msg_class(topics.POSE_STAMPED),
                                               topics.UAV_POSE, TELEMETRY_QOS)
         self.battery_pub = self.create_publisher(topics.msg_class(topics.BATTERY_STATE),
                                                  topics.UAV_BATTERY, TELEMETRY_QOS)
+        self._send_grant = [raw_publish(p) for p in self.grant_pubs]
+        self._send_relay = raw_publish(self.relay_pub)
         self.create_subscription(fma, topics.X2, self.on_x2, PROTOCOL_QOS, raw=True)
-        for i in range(self.n):
+        for i in range(n):
             self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
                                      PROTOCOL_QOS, raw=True)
+        use_raw_clock(self)
 
     def _start_run(self, run: int, sectors: tuple[int, ...]) -> None:
         s = self.scenario
@@ -89,39 +100,40 @@ class UavNode(Node):
         self.policy.reset(s, sectors)
 
     def on_x2(self, data: bytes) -> None:
-        v = self._x2.decode_unchecked(data)
+        v = self._unpack_x2(data)
         run_f, frame_f, event_f, t = v[0], v[1], v[2], v[3]
-        n = self.n
-        queue_lengths = tuple([int(x) for x in v[5:5 + n]])
-        run, event = int(run_f), int(event_f)
-        if run != self.run or event == 0:
-            self._start_run(run, tuple([int(x) for x in v[5 + n:5 + 2 * n]]))
+        if event_f == 0 or run_f != self.run:
+            self._start_run(int(run_f), tuple(map(int, v[self._sectors])))
         uav = self.uav
         assert uav is not None
         active = uav.active_ue
-        k, m = self.policy.decide(
-            Observation(queue_lengths, self.ue_sectors, uav.sector, active, event))
+        k, m = self.policy.decide(Observation(tuple(map(int, v[self._queues])), self.ue_sectors,
+                                              uav.sector, active, int(event_f)))
         action = uav.act(k, m)
         self._pending = (run_f, frame_f, event_f, t, active, action)
-        self.grant_pubs[k].publish(self._grant.encode(
-            (run_f, frame_f, event_f, t, k, m, action.sector)))
-        if is_telemetry_event(event, self.telemetry_period):
-            s = self.scenario
-            self.pose_pub.publish(uav_pose(s, run, t, action.sector))
+        self._send_grant[k](self._pack_grant(run_f, frame_f, event_f, t, k, m, action.sector))
+        period = self.telemetry_period
+        if period and event_f % period == 0:
+            run = int(run_f)
+            self.pose_pub.publish(uav_pose(self.scenario, run, t, action.sector))
             self.battery_pub.publish(uav_battery(run, t, uav.battery, self._initial_battery))
 
     def on_uplink(self, data: bytes) -> None:
-        _r, _f, _e, _t, ue, has_packet, demand = self._uplink.decode_unchecked(data)
+        has_packet, demand = self._unpack_uplink(data)
         pending, uav = self._pending, self.uav
         assert pending is not None and uav is not None
         run_f, frame_f, event_f, t, active, a = pending
         self._pending = None
-        delivered = has_packet > 0.5
-        service = uav.service_time(demand, a.distance) if delivered else 0.0
-        self.relay_pub.publish(self._relay.encode(
-            (run_f, frame_f, event_f, t, a.ue, a.move, active, a.sector_before, a.sector,
-             a.distance, 1.0 if delivered else 0.0, demand, service, a.energy,
-             1.0 if a.switched else 0.0, uav.battery)))
+        if has_packet > 0.5:
+            self._send_relay(self._pack_relay(
+                run_f, frame_f, event_f, t, a.ue, a.move, active, a.sector_before, a.sector,
+                a.distance, 1.0, demand, uav.service_time(demand, a.distance), a.energy,
+                1.0 if a.switched else 0.0, uav.battery))
+        else:
+            self._send_relay(self._pack_relay(
+                run_f, frame_f, event_f, t, a.ue, a.move, active, a.sector_before, a.sector,
+                a.distance, 0.0, demand, 0.0, a.energy, 1.0 if a.switched else 0.0,
+                uav.battery))
 
 
 def main(args: list[str] | None = None) -> None:

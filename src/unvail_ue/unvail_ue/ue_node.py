@@ -19,11 +19,12 @@ from unvail_model import rng as rngs
 from unvail_model.errors import ConfigError
 from unvail_model.ue import UeMobility, UeModel
 from unvail_ros import topics
-from unvail_ros.codec import RecordCodec
+from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
-from unvail_ros.telemetry import is_telemetry_event, ue_pose
+from unvail_ros.sim_time import use_raw_clock
+from unvail_ros.telemetry import ue_pose
 
 __all__ = ["UeNode", "main"]
 
@@ -64,20 +65,25 @@ class UeNode(Node):
         self.mobility: UeMobility | None = None
         self.run = -1
         i = self.ue_id
-        self._tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS))
-        self._grant = RecordCodec(topics.Record(topics.grant_topic(i), topics.GRANT_FIELDS))
-        self._bsr = RecordCodec(topics.Record(topics.bsr_topic(i), topics.BSR_FIELDS))
-        self._uplink = RecordCodec(topics.Record(topics.uplink_topic(i), topics.UPLINK_FIELDS))
-        self.bsr_pub = self.create_publisher(topics.msg_class(topics.FLOAT64_MULTI_ARRAY),
-                                             topics.bsr_topic(i), PROTOCOL_QOS)
-        self.uplink_pub = self.create_publisher(topics.msg_class(topics.FLOAT64_MULTI_ARRAY),
-                                                topics.uplink_topic(i), PROTOCOL_QOS)
+        self._events_per_frame = self.scenario.events_per_frame
+        fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
+        # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
+        self._unpack_tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS)).unpacker()
+        self._unpack_grant = RecordCodec(topics.Record(
+            topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker(topics.GRANT_FIELDS[:4])
+        self._pack_bsr = RecordCodec(topics.Record(topics.bsr_topic(i), topics.BSR_FIELDS)).packer()
+        self._pack_uplink = RecordCodec(topics.Record(
+            topics.uplink_topic(i), topics.UPLINK_FIELDS)).packer()
+        self.bsr_pub = self.create_publisher(fma, topics.bsr_topic(i), PROTOCOL_QOS)
+        self.uplink_pub = self.create_publisher(fma, topics.uplink_topic(i), PROTOCOL_QOS)
         self.pose_pub = self.create_publisher(topics.msg_class(topics.POINT_STAMPED),
                                               topics.ue_pose_topic(i), TELEMETRY_QOS)
-        self.create_subscription(topics.msg_class(topics.FLOAT64_MULTI_ARRAY), topics.TICK,
-                                 self.on_tick, PROTOCOL_QOS, raw=True)
-        self.create_subscription(topics.msg_class(topics.FLOAT64_MULTI_ARRAY),
-                                 topics.grant_topic(i), self.on_grant, PROTOCOL_QOS, raw=True)
+        self._send_bsr = raw_publish(self.bsr_pub)
+        self._send_uplink = raw_publish(self.uplink_pub)
+        self.create_subscription(fma, topics.TICK, self.on_tick, PROTOCOL_QOS, raw=True)
+        self.create_subscription(fma, topics.grant_topic(i), self.on_grant, PROTOCOL_QOS,
+                                 raw=True)
+        use_raw_clock(self)
 
     @property
     def sector(self) -> int:
@@ -96,31 +102,34 @@ class UeNode(Node):
                                    cell_radius=s.cell_radius, sigma=s.mobility_sigma,
                                    rng=rngs.stream(s.seed, run, rngs.MOBILITY + i))
 
+    # The two callbacks run once per event or more: they keep to floats as decoded (run, frame
+    # and event are whole numbers; ``==`` and ``%`` treat 3.0 as 3) and bound C calls.
     def on_tick(self, data: bytes) -> None:
-        run_f, frame_f, event_f, t = self._tick.decode_unchecked(data)
-        run, frame, event = int(run_f), int(frame_f), int(event_f)
-        if run != self.run or event == 0:
-            self._start_run(run)
+        run_f, frame_f, event_f, t = self._unpack_tick(data)
+        if event_f == 0 or run_f != self.run:
+            self._start_run(int(run_f))
         model = self.model
         assert model is not None
-        if event % self.scenario.events_per_frame == 0:
-            model.start_frame(frame, 0.0 if frame == 0 else t)
+        if event_f % self._events_per_frame == 0:
+            model.start_frame(int(frame_f), 0.0 if frame_f == 0 else t)
         drops = model.advance_to(t)
-        self.bsr_pub.publish(self._bsr.encode(
-            (run_f, frame_f, event_f, t, self.ue_id, len(model.queue), drops, model.generated,
-             model.sector)))
-        if is_telemetry_event(event, self.telemetry_period):
+        self._send_bsr(self._pack_bsr(run_f, frame_f, event_f, t, self.ue_id, len(model.queue),
+                                      drops, model.generated, model.sector))
+        period = self.telemetry_period
+        if period and event_f % period == 0:
             assert self.mobility is not None
             x, y = self.mobility.advance_to(t)
-            self.pose_pub.publish(ue_pose(run, t, x, y))
+            self.pose_pub.publish(ue_pose(int(run_f), t, x, y))
 
     def on_grant(self, data: bytes) -> None:
-        run_f, frame_f, event_f, t, _ue, _move, _sector = self._grant.decode_unchecked(data)
+        run_f, frame_f, event_f, t = self._unpack_grant(data)
         assert self.model is not None
         demand = self.model.serve()
-        self.uplink_pub.publish(self._uplink.encode(
-            (run_f, frame_f, event_f, t, self.ue_id, 0.0 if demand is None else 1.0,
-             0.0 if demand is None else demand)))
+        if demand is None:
+            self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 0.0, 0.0))
+        else:
+            self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 1.0,
+                                                demand))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,0 +1,453 @@
+"""rosbag2/MCAP bags of the graph's topics, written in simulated time by either engine.
+
+Two writers produce the same bag, message for message:
+
+- ``BagRecorderNode`` (in ``unvail.recorder_node``, importable from here) subscribes with
+  ``raw=True`` to the graph's topics and writes the CDR bytes it receives;
+- ``DirectBagWriter`` rebuilds, from the direct engine's ``EventRecord``s, the bytes every node
+  would have published (the same ``unvail_ros`` encoders, the same random streams).
+
+The log time of a message is its own simulated time, not its receive time, so a bag is a pure
+function of the seed: protocol records carry ``run`` and ``time`` (frame metrics ``end_time``),
+stamped messages their header stamp, ``/clock`` its value (``unvail_model.clock.ros_time_ns``).
+
+Bags are written with rosbags' ``Writer`` (rosbag2 version 9, MCAP storage, ``ros2msg``
+schemas generated from the Jazzy typestore, so a reader needs nothing from this project). The
+scenario travels in the bag's ``custom_data`` (``metadata.yaml``, and the ``rosbag2`` metadata
+record inside the ``.mcap``): key ``unvail.scenario``, the scenario's ROS parameters as JSON.
+A bag is closed -- index and ``metadata.yaml`` written -- on success, on Ctrl-C and on errors,
+so an interrupted run leaves a bag that opens and holds every message written before.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Callable, Mapping, Sequence
+from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from unvail_model import __version__
+from unvail_model.clock import ros_time_ns
+from unvail_model.config import ScenarioConfig, scenario_from_parameters
+from unvail_model.errors import UnvailError
+from unvail_model.metrics import EventRecord, FrameMetrics
+from unvail_model.ue import UeMobility
+from unvail_ros import topics
+from unvail_ros.codec import RecordCodec, decode_clock, encode_clock
+from unvail_ros.telemetry import is_telemetry_event, uav_battery, uav_pose, ue_pose
+
+if TYPE_CHECKING:
+    from rosbags.interfaces import Connection, Qos
+    from rosbags.typesys.store import Typestore
+
+    from unvail_model.engine import RunResult
+
+    from .recorder_node import BagRecorderNode
+
+__all__ = [
+    "BagError",
+    "BagExistsError",
+    "BagWriter",
+    "DirectBagWriter",
+    "BagRecorderNode",
+    "LogTime",
+    "log_time_function",
+    "offered_qos",
+    "bag_custom_data",
+    "scenario_from_custom_data",
+    "check_new_bag_path",
+    "SCENARIO_KEY",
+    "VERSION_KEY",
+    "ENGINE_KEY",
+    "TELEMETRY_PERIOD_KEY",
+    "BAG_VERSION",
+]
+
+#: rosbag2 metadata version written (the one Jazzy's ``ros2 bag`` writes and reads).
+BAG_VERSION = 9
+SCENARIO_KEY = "unvail.scenario"
+VERSION_KEY = "unvail.version"
+ENGINE_KEY = "unvail.engine"
+TELEMETRY_PERIOD_KEY = "unvail.telemetry_period"
+
+#: Given a message's CDR bytes, its log time in nanoseconds.
+LogTime = Callable[[bytes], int]
+
+
+class BagError(UnvailError):
+    """A bag cannot be written or read; the message names the bag and the problem."""
+
+
+class BagExistsError(BagError, FileExistsError):
+    """The bag path exists already; bags are never overwritten."""
+
+
+def check_new_bag_path(path: Path) -> None:
+    """Raise ``BagExistsError`` if ``path`` exists (a bag is a new folder, never reused)."""
+    if path.exists() or path.is_symlink():
+        raise BagExistsError(
+            f"bag path {path} exists already; bags are never overwritten: remove it or "
+            "choose another --bag path")
+
+
+def __getattr__(name: str) -> Any:
+    # The recorder node needs rclpy; the direct engine's writer must not, so the node lives
+    # in its own module and is imported on first use.
+    if name == "BagRecorderNode":
+        from .recorder_node import BagRecorderNode
+
+        return BagRecorderNode
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+# -- QoS offered by the graph's publishers (recorded like `ros2 bag record` does) ------------
+
+def _qos(durability: str) -> Qos:
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    zero = QosTime(0, 0)  # 0 s = unspecified, the rmw default (infinite)
+    return Qos(QosHistory.KEEP_LAST, 1000, QosReliability.RELIABLE,
+               QosDurability[durability], zero, zero, QosLiveliness.SYSTEM_DEFAULT, zero,
+               False)
+
+
+def offered_qos(topic: str, ue_count: int) -> list[Qos]:
+    """The QoS the graph's publisher of ``topic`` offers (``unvail_ros.qos``; a test keeps the
+    two equal): protocol topics ``PROTOCOL_QOS`` (transient local), the rest volatile."""
+    protocol = {r.topic for r in topics.protocol_topics(ue_count)} - {topics.FRAME_METRICS}
+    if topic in protocol:
+        return [_qos("TRANSIENT_LOCAL")]
+    if topic in topics.all_topics(ue_count):
+        return [_qos("VOLATILE")]
+    return []
+
+
+# -- log times ---------------------------------------------------------------------------------
+
+_STAMPED = {topics.CLOCK_TYPE, topics.POSE_STAMPED, topics.POINT_STAMPED,
+            topics.BATTERY_STATE, "std_msgs/msg/Header"}
+_DOUBLE = struct.Struct("<d")
+
+
+def _record_time(record: topics.Record) -> LogTime:
+    codec = RecordCodec(record)
+    time_field = "time" if "time" in record.fields else "end_time"
+    run_at = codec.data_offset + 8 * record.index("run")
+    time_at = codec.data_offset + 8 * record.index(time_field)
+    unpack = _DOUBLE.unpack_from
+
+    def log_time(data: bytes) -> int:
+        return ros_time_ns(int(unpack(data, run_at)[0]), unpack(data, time_at)[0])
+
+    return log_time
+
+
+def log_time_function(topic: str, msgtype: str, ue_count: int) -> LogTime | None:
+    """How to read the simulated time of a message of ``topic``, or ``None`` if its bytes do
+    not say (the recorder then uses the receive time).
+
+    Protocol records: ``ros_time_ns(run, time)`` (frame metrics: ``end_time``); ``/clock``
+    and messages that start with a ``std_msgs/Header``: the stamp.
+    """
+    for record in topics.protocol_topics(ue_count):
+        if record.topic == topic and record.msgtype == msgtype:
+            return _record_time(record)
+    if msgtype in _STAMPED:
+        return decode_clock
+    return None
+
+
+# -- custom data ---------------------------------------------------------------------------------
+
+def bag_custom_data(scenario: ScenarioConfig, *, engine: str,
+                    telemetry_period: int | None = None) -> dict[str, str]:
+    """The ``custom_data`` of a bag: the scenario (JSON of its ROS parameters), the engine that
+    wrote it and this project's version. ``custom_data`` is rosbag2's own place for it:
+    ``ros2 bag info`` shows it, readers get it without decoding a topic."""
+    out = {SCENARIO_KEY: json.dumps(scenario.to_parameters(), sort_keys=True),
+           VERSION_KEY: __version__, ENGINE_KEY: engine}
+    if telemetry_period is not None:
+        out[TELEMETRY_PERIOD_KEY] = str(telemetry_period)
+    return out
+
+
+def scenario_from_custom_data(custom_data: Mapping[str, str] | None,
+                              where: str) -> ScenarioConfig | None:
+    """The scenario a bag recorded, or ``None`` if it has none (a foreign bag)."""
+    if not custom_data or SCENARIO_KEY not in custom_data:
+        return None
+    try:
+        params = json.loads(custom_data[SCENARIO_KEY])
+        return scenario_from_parameters(params)
+    except (ValueError, TypeError, UnvailError) as err:
+        raise BagError(f"{where}: custom_data '{SCENARIO_KEY}' is not a valid scenario: "
+                       f"{err}") from err
+
+
+# -- writing --------------------------------------------------------------------------------------
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ").pack  # opcode, length, channel, sequence, 2 times
+_CHUNK_SIZE = 2**20  # rosbags closes a chunk once it holds more than this many bytes
+
+
+def _fast_storage(writer: Any) -> Any:
+    """rosbags' MCAP storage of ``writer`` if ``BagWriter.write`` may append to it directly
+    (uncompressed, the layout of rosbags 0.11), else ``None`` (rosbags' own write is used)."""
+    from rosbags.rosbag2.enums import CompressionMode
+    from rosbags.rosbag2.storage_mcap import McapWriter
+
+    storage = writer.storage
+    chunk = getattr(storage, "chunk", None)
+    if type(storage) is not McapWriter or writer.compression_mode != CompressionMode.NONE or \
+            storage.compression or not all(hasattr(chunk, a) for a in (
+                "message_start_time", "message_end_time", "bio", "msgs")) or \
+            not hasattr(storage, "channel_stats") or not hasattr(storage, "close_chunk"):
+        return None
+    return storage
+
+
+@lru_cache(maxsize=1)
+def _typestore() -> Typestore:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+class BagWriter:
+    """A rosbag2 (version 9, MCAP) bag being written: topics are added, then raw CDR messages.
+
+    ``close()`` (idempotent; also on leaving a ``with`` block, error or not) writes the index
+    and ``metadata.yaml``: unlike rosbags' own context manager, an error does not abort the bag,
+    so everything written before stays readable.
+    """
+
+    def __init__(self, path: str | Path, *, custom_data: Mapping[str, str] | None = None) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.errors import WriterError
+
+        self.path = Path(path)
+        check_new_bag_path(self.path)
+        if not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True)
+        self._writer = Writer(self.path, version=BAG_VERSION,
+                              storage_plugin=StoragePlugin.MCAP)
+        for key, value in (custom_data or {}).items():
+            self._writer.set_custom_data(key, value)
+        try:
+            self._writer.open()
+        except WriterError as err:  # lost a race with another writer
+            raise BagExistsError(f"cannot create bag {self.path}: {err}") from err
+        self.connections: dict[str, Connection] = {}
+        self._closed = False
+        self._storage = _fast_storage(self._writer)
+        self._counts = self._writer.counts
+        if self._storage is None:
+            self.write = self._writer.write  # type: ignore[method-assign]
+
+    def add_topic(self, topic: str, msgtype: str, qos: Sequence[Qos] = ()) -> Connection:
+        """Add a topic, its message definition taken from the Jazzy typestore."""
+        if topic in self.connections:
+            raise BagError(f"bag {self.path}: topic {topic} added twice")
+        store = _typestore()
+        if msgtype not in store.fielddefs:
+            raise BagError(f"bag {self.path}: no message definition for {msgtype} (topic "
+                           f"{topic}); only the types of ROS 2 Jazzy's common interfaces can "
+                           "be recorded")
+        conn = self._writer.add_connection(topic, msgtype, typestore=store,
+                                           offered_qos_profiles=list(qos))
+        self.connections[topic] = conn
+        return conn
+
+    def write(self, connection: Connection, log_time_ns: int, data: bytes) -> None:
+        """Append one message (``data``: its CDR bytes) with log time ``log_time_ns``.
+
+        The same bytes and bookkeeping as rosbags' ``Writer.write`` for an uncompressed MCAP
+        bag (a test compares the files), in one ``struct.pack``: rosbags' own path builds each
+        record from a dozen small writes and runs at ~65 k messages/s here, this at ~200 k/s.
+        """
+        storage = self._storage
+        chunk = storage.chunk
+        bio = chunk.bio
+        cid = connection.id
+        chunk.msgs[cid].append((log_time_ns, bio.tell()))
+        bio.write(_MESSAGE_HEAD(0x05, 22 + len(data), cid, 0, log_time_ns, log_time_ns))
+        bio.write(data)
+        self._counts[cid] += 1
+        storage.channel_stats[cid] += 1
+        if log_time_ns < chunk.message_start_time:
+            chunk.message_start_time = log_time_ns
+        if log_time_ns > chunk.message_end_time:
+            chunk.message_end_time = log_time_ns
+        if bio.tell() > _CHUNK_SIZE:
+            self._fold_times()
+            storage.close_chunk()
+
+    def _fold_times(self) -> None:
+        """Carry the open chunk's time range into the bag's (rosbags tracks both per
+        message; the fast path only the chunk's, until the chunk closes)."""
+        chunk, storage, writer = self._storage.chunk, self._storage, self._writer
+        storage.message_start_time = min(storage.message_start_time, chunk.message_start_time)
+        storage.message_end_time = max(storage.message_end_time, chunk.message_end_time)
+        if chunk.msgs:
+            writer.min_timestamp = min(writer.min_timestamp, chunk.message_start_time)
+            writer.max_timestamp = max(writer.max_timestamp, chunk.message_end_time)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written so far, per topic."""
+        return {t: self._writer.counts[c.id] for t, c in self.connections.items()}
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._storage is not None:
+            self._fold_times()
+        self._writer.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class DirectBagWriter:
+    """The direct engine's bag: the messages the graph would publish, rebuilt per event.
+
+    Call ``start_run(run)`` before a run's first event, ``event(record, drops)`` once per event
+    (before time advances; ``drops`` are the per-UE drops of the event's arrival step),
+    ``frame(row)`` for each finished frame, ``end_run(result)`` after the run and ``close()``.
+    Per topic, the messages are those the nodes publish, in their order, byte for byte (a test
+    compares with the graph): telemetry is reproduced from the same random streams
+    (``UeMobility`` on ``MOBILITY + i``, the initial battery on ``BATTERY``).
+    """
+
+    def __init__(self, bag_path: str | Path, scenario: ScenarioConfig, *,
+                 telemetry_period: int = 10, engine: str = "direct") -> None:
+        if telemetry_period < 0:
+            raise BagError(f"telemetry_period = {telemetry_period} is invalid: allowed >= 0 "
+                           "(0 turns telemetry off)")
+        self.scenario = scenario
+        self.telemetry_period = telemetry_period
+        n = self.n = scenario.ue_count
+        self._bag = BagWriter(bag_path, custom_data=bag_custom_data(
+            scenario, engine=engine, telemetry_period=telemetry_period))
+        self.path = self._bag.path
+        try:
+            self._conn = {t: self._bag.add_topic(t, msgtype, offered_qos(t, n))
+                          for t, msgtype in topics.all_topics(n).items()}
+        except BaseException:
+            self._bag.close()
+            raise
+        rec = topics.Record
+        self._tick = RecordCodec(rec(topics.TICK, topics.TICK_FIELDS)).encode
+        self._bsr = RecordCodec(rec(topics.bsr_topic(0), topics.BSR_FIELDS)).encode
+        self._x2 = RecordCodec(rec(topics.X2, topics.x2_fields(n))).encode
+        self._grant = RecordCodec(rec(topics.grant_topic(0), topics.GRANT_FIELDS)).encode
+        self._uplink = RecordCodec(rec(topics.uplink_topic(0), topics.UPLINK_FIELDS)).encode
+        self._relay = RecordCodec(rec(topics.RELAY, topics.RELAY_FIELDS)).encode
+        self._fm = RecordCodec(rec(topics.FRAME_METRICS, topics.frame_metrics_fields())).encode
+        c = self._conn
+        self._c_clock, self._c_tick, self._c_x2 = c[topics.CLOCK], c[topics.TICK], c[topics.X2]
+        self._c_relay, self._c_fm = c[topics.RELAY], c[topics.FRAME_METRICS]
+        self._c_bsr = [c[topics.bsr_topic(i)] for i in range(n)]
+        self._c_grant = [c[topics.grant_topic(i)] for i in range(n)]
+        self._c_uplink = [c[topics.uplink_topic(i)] for i in range(n)]
+        self._c_ue_pose = [c[topics.ue_pose_topic(i)] for i in range(n)]
+        self._c_uav_pose, self._c_battery = c[topics.UAV_POSE], c[topics.UAV_BATTERY]
+        self._write = self._bag.write
+        self._run = -1
+        self._sectors: tuple[int, ...] = ()
+        self._mobility: list[UeMobility] = []
+        self._initial_battery = 0.0
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self._bag.counts
+
+    def start_run(self, run: int) -> None:
+        """Reset the per-run state exactly as the nodes do when a run starts."""
+        from unvail_model import rng as rngs
+        from unvail_model.engine import make_uav
+
+        s = self.scenario
+        self._run = run
+        self._sectors = s.sectors_for_run(run)
+        self._mobility = [UeMobility(sector=self._sectors[i], sector_count=s.sector_count,
+                                     cell_radius=s.cell_radius, sigma=s.mobility_sigma,
+                                     rng=rngs.stream(s.seed, run, rngs.MOBILITY + i))
+                          for i in range(self.n)]
+        self._initial_battery = make_uav(s, run, self._sectors).battery
+
+    def event(self, record: EventRecord, drops: tuple[int, ...]) -> None:
+        """Write one event's messages: what the BS, the UEs and the UAV publish for it."""
+        if record.run != self._run:
+            self.start_run(record.run)
+        write = self._write
+        run, frame, event, t = record.run, record.frame, record.event, record.time
+        ns = ros_time_ns(run, t)
+        telemetry = is_telemetry_event(event, self.telemetry_period)
+        # BS: /clock, /bs/tick
+        write(self._c_clock, ns, encode_clock(ns))
+        write(self._c_tick, ns, self._tick((run, frame, event, t)))
+        # UEs: BSR (queue length after the arrivals), pose
+        generated = (frame + 1) * self.scenario.packets_per_frame
+        q, sectors = record.queue_lengths, self._sectors
+        for i in range(self.n):
+            write(self._c_bsr[i], ns, self._bsr(
+                (run, frame, event, t, i, q[i], drops[i], generated, sectors[i])))
+            if telemetry:
+                x, y = self._mobility[i].advance_to(t)
+                write(self._c_ue_pose[i], ns, ue_pose(run, t, x, y))
+        # BS: X2 scheduling information
+        write(self._c_x2, ns, self._x2((run, frame, event, t, self.n, *q, *sectors,
+                                        record.dropped)))
+        # UAV: grant, telemetry after the act
+        k = record.ue
+        write(self._c_grant[k], ns, self._grant((run, frame, event, t, k, record.move,
+                                                 record.uav_sector)))
+        if telemetry:
+            write(self._c_uav_pose, ns, uav_pose(self.scenario, run, t, record.uav_sector))
+            write(self._c_battery, ns, uav_battery(run, t, record.battery,
+                                                   self._initial_battery))
+        # UE k: uplink; UAV: relay
+        delivered = 1.0 if record.delivered else 0.0
+        write(self._c_uplink[k], ns, self._uplink(
+            (run, frame, event, t, k, delivered, record.service_demand)))
+        write(self._c_relay, ns, self._relay(
+            (run, frame, event, t, k, record.move, record.active_ue,
+             record.uav_sector_before, record.uav_sector, record.distance, delivered,
+             record.service_demand, record.service_time, record.energy,
+             1.0 if k != record.active_ue else 0.0, record.battery)))
+
+    def frame(self, row: FrameMetrics) -> None:
+        """Write a finished frame's ``/bs/frame_metrics`` (log time: its ``end_time``)."""
+        self._bag.write(self._c_fm, ros_time_ns(row.run, row.end_time),
+                        self._fm([float(v) for v in row.as_dict().values()]))
+
+    def end_run(self, result: RunResult) -> None:
+        """A run ended; nothing is pending (every message is written as its event happens)."""
+        self._run = -1
+
+    def close(self) -> None:
+        self._bag.close()
+
+    def __enter__(self) -> DirectBagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

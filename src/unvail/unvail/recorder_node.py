@@ -1,0 +1,261 @@
+"""The recorder node: writes the graph's topics into a rosbag2/MCAP bag, like ``ros2 bag record``.
+
+It subscribes with ``raw=True`` (the CDR bytes go to the bag untouched) and reliable QoS with a
+deep history (``unvail_ros.qos.RECORDER_QOS``), so a lockstep run loses no message: the BS
+starts only when the recorder is matched (its ``extra_subscribers`` parameter). The log time of
+a message is its own simulated time (see ``unvail.bag``); messages of topics whose bytes carry
+no time (when it records foreign topics) get the node clock's receive time.
+
+In the in-process runner it is one more node of the executor; on its own:
+
+    ros2 run unvail recorder_node --ros-args --params-file config/paper.yaml \
+        -p bag_path:=bags/run0                 # all of the graph's topics (ue_count from file)
+    ros2 run unvail recorder_node --ros-args -p bag_path:=b -p all_topics:=true   # everything
+    ros2 run unvail recorder_node --ros-args -p bag_path:=b -p "topics:=[/x2/scheduling]"
+
+Ctrl-C or SIGTERM closes the bag (index and ``metadata.yaml`` written).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.context import Context
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
+
+from unvail_model.config import ScenarioConfig
+from unvail_model.errors import ConfigError
+from unvail_ros import topics as graph_topics
+from unvail_ros.node_main import run_node
+from unvail_ros.params import declare, declare_scenario, get
+from unvail_ros.qos import RECORDER_QOS
+
+from .bag import BagError, BagWriter, bag_custom_data, log_time_function, offered_qos
+
+__all__ = ["BagRecorderNode", "main", "default_bag_path", "subscription_qos"]
+
+
+def default_bag_path() -> str:
+    """``rosbag2_YYYY_MM_DD-HH_MM_SS``, the name ``ros2 bag record`` gives a bag."""
+    return time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+def _rosbags_qos(profiles: list[QoSProfile]) -> list[Any]:
+    """rclpy QoS profiles as rosbags ``Qos`` records (for ``offered_qos_profiles``)."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    def t(d: Any) -> QosTime:
+        ns = d.nanoseconds
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000) if ns < 2**62 else \
+            QosTime(0, 0)
+
+    def enum(cls: Any, value: Any) -> Any:
+        try:
+            return cls(int(value))
+        except ValueError:
+            return cls.UNKNOWN
+
+    return [Qos(enum(QosHistory, p.history), p.depth, enum(QosReliability, p.reliability),
+                enum(QosDurability, p.durability), t(p.deadline), t(p.lifespan),
+                enum(QosLiveliness, p.liveliness), t(p.liveliness_lease_duration),
+                p.avoid_ros_namespace_conventions) for p in profiles]
+
+
+def subscription_qos(offered: list[Any]) -> QoSProfile:
+    """The recorder's QoS for a topic whose publishers offer ``offered`` (rosbags ``Qos``).
+
+    ``RECORDER_QOS`` (reliable, deep, volatile), adapted as ``ros2 bag record`` does: transient
+    local when every publisher offers it, so a recorder matched a moment late still gets what
+    was published before (up to the publisher's depth); best effort when a publisher is, else
+    it would never match.
+    """
+    latched = bool(offered) and all(q.durability.name == "TRANSIENT_LOCAL" for q in offered)
+    reliable = all(q.reliability.name == "RELIABLE" for q in offered)
+    if not latched and reliable:
+        return RECORDER_QOS
+    return QoSProfile(
+        history=RECORDER_QOS.history, depth=RECORDER_QOS.depth,
+        reliability=RECORDER_QOS.reliability if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else RECORDER_QOS.durability)
+
+
+class BagRecorderNode(Node):
+    """Records topics into the bag at ``bag_path`` (created here; an existing path is refused).
+
+    ``scenario`` given (the in-process runner): record ``all_topics(ue_count)`` and store the
+    scenario in the bag. Without it, the node reads its parameters: the scenario parameters
+    (as every node), ``bag_path``, ``topics`` (default: every topic of the graph),
+    ``all_topics`` (record every topic discovered), ``discovery_period`` and
+    ``status_period`` (seconds between "recorded N messages" log lines; 0: off).
+    """
+
+    def __init__(self, bag_path: str | Path | None = None, *,
+                 scenario: ScenarioConfig | None = None, context: Context | None = None,
+                 topics: list[str] | None = None, node_name: str = "recorder",
+                 parameter_overrides: list[Parameter] | None = None,
+                 engine: str = "graph", **kwargs: Any) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides,
+                         automatically_declare_parameters_from_overrides=False, **kwargs)
+        declare(self, "bag_path", "", "folder of the new bag (default rosbag2_<date-time>)")
+        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY)
+        declare(self, "all_topics", False, "record every topic discovered, not a list")
+        declare(self, "discovery_period", 0.1, "seconds between looks for new topics")
+        declare(self, "status_period", 0.0,
+                "seconds between 'recorded N messages' log lines; 0: off")
+        if scenario is None:
+            scenario = declare_scenario(self)
+        self.scenario = scenario
+        self.n = scenario.ue_count
+        self.discover_all = bool(get(self, "all_topics"))
+        if topics is None:
+            try:
+                topics = [str(t) for t in get(self, "topics")]
+            except ParameterUninitializedException:
+                topics = []
+        graph = graph_topics.all_topics(self.n)
+        wanted = topics or (list(graph) if not self.discover_all else [])
+        path = bag_path if bag_path is not None else (str(get(self, "bag_path")) or
+                                                      default_bag_path())
+        self.bag = BagWriter(path, custom_data=bag_custom_data(scenario, engine=engine))
+        self.path = self.bag.path
+        self._subs: list[Subscription] = []
+        self._pending: set[str] = set()  # wanted topics whose type is not known yet
+        self._skipped: set[str] = set()
+        try:
+            for name in wanted:
+                if name in graph:
+                    self._record(name, graph[name], offered_qos(name, self.n))
+                else:
+                    self._pending.add(name)
+        except BaseException:
+            self.bag.close()
+            raise
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        period = float(get(self, "discovery_period"))
+        status = float(get(self, "status_period"))
+        if period <= 0 or status < 0:
+            self.bag.close()
+            raise ConfigError("parameter 'discovery_period' must be > 0 and 'status_period' "
+                              ">= 0 (0 turns the status lines off)")
+        self._discovery = None
+        if self._pending or self.discover_all:
+            self._discovery = self.create_timer(period, self._discover, clock=steady)
+        self._status_count = -1
+        if status > 0:
+            self.create_timer(status, self._log_status, clock=steady)
+        self.get_logger().info(f"recording {len(self._subs)} topics into {self.path}"
+                               + (" (and every topic discovered)" if self.discover_all else ""))
+
+    # -- subscriptions ---------------------------------------------------------------------
+    def _record(self, name: str, msgtype: str, qos: list[Any]) -> None:
+        conn = self.bag.add_topic(name, msgtype, qos)
+        log_time = log_time_function(name, msgtype, self.n)
+        write = self.bag.write
+        now = self.get_clock().now
+
+        if log_time is None:
+            def callback(data: bytes) -> None:
+                write(conn, now().nanoseconds, data)
+        else:
+            def callback(data: bytes) -> None:
+                try:
+                    ns = log_time(data)
+                except Exception:  # a foreign message on a known topic name
+                    ns = now().nanoseconds
+                write(conn, ns, data)
+
+        self._subs.append(self.create_subscription(graph_topics.msg_class(msgtype), name,
+                                                   callback, subscription_qos(qos), raw=True))
+
+    def _discover(self) -> None:
+        recorded = self.bag.connections
+        for name, types in self.get_topic_names_and_types():
+            if name in recorded or name in self._skipped:
+                continue
+            if not self.discover_all and name not in self._pending:
+                continue
+            msgtype = types[0]
+            try:
+                graph_topics.msg_class(msgtype)
+                qos = _rosbags_qos([i.qos_profile for i in
+                                    self.get_publishers_info_by_topic(name)])
+                self._record(name, msgtype, qos)
+            except (BagError, ImportError, AttributeError, ValueError) as err:
+                self._skipped.add(name)
+                self.get_logger().warning(f"not recording {name} ({msgtype}): {err}")
+                continue
+            self._pending.discard(name)
+            self.get_logger().info(f"recording {name} ({msgtype})")
+
+    def _log_status(self) -> None:
+        counts = self.bag.counts
+        total = sum(counts.values())
+        if total != self._status_count:
+            self._status_count = total
+            self.get_logger().info(f"recorded {total} messages on {len(counts)} topics")
+
+    # -- shutdown --------------------------------------------------------------------------
+    def drain(self) -> int:
+        """Write messages that arrived but were not handed to a callback yet (the executor
+        stopped first); returns how many. Per topic they come after the ones written."""
+        taken = 0
+        for sub in self._subs:
+            callback: Callable[[bytes], None] = sub.callback
+            try:
+                with sub.handle:
+                    while True:
+                        got = sub.handle.take_message(sub.msg_type, True)
+                        if got is None:
+                            break
+                        callback(got[0])
+                        taken += 1
+            except Exception:  # context already shut down: nothing to take
+                continue
+        return taken
+
+    def close(self) -> None:
+        """Drain pending messages and close the bag (idempotent)."""
+        if self.bag.closed:
+            return
+        drained = 0
+        try:
+            drained = self.drain()
+        finally:
+            self.bag.close()
+            late = f" ({drained} taken after the executor stopped)" if drained else ""
+            self.get_logger().info(
+                f"closed {self.path}: {sum(self.bag.counts.values())} messages{late}")
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def _ignore_sigint(signum: int, frame: object) -> None:
+    """SIGINT stops the spin through rclpy's own handler (the context shuts down, the spin
+    returns); Python's KeyboardInterrupt could otherwise land in the middle of a write."""
+
+
+def main(args: list[str] | None = None) -> None:
+    signal.signal(signal.SIGINT, _ignore_sigint)  # before rclpy.init, which chains to it
+    raise SystemExit(run_node(BagRecorderNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,349 @@
+"""Behavioural cloning with the paper's recipe, and evaluation of a learner on a data set.
+
+The recipe (SPEC.md): categorical cross-entropy; Adam with learning rate 1e-3 and time decay;
+40 epochs; batches of 32; an 80 % / 20 % train / validation split drawn by a seeded generator;
+a test set from runs never used in training, passed separately.
+
+Details settled here:
+
+- Time decay is Keras' (the paper's framework) legacy ``decay`` argument: the learning rate of
+  optimizer step ``t`` (0, 1, 2, ... over the whole training) is ``lr / (1 + decay * t)``, with
+  ``decay = lr / epochs`` (1e-3 / 40 = 2.5e-5), so the last step runs at 7.4 % of ``lr``.
+- Adam uses ``beta1 = 0.9``, ``beta2 = 0.999`` and Keras' ``epsilon = 1e-7``, with torch's
+  bias correction (epsilon added to the bias-corrected root), which differs from Keras only in
+  where the tiny epsilon sits.
+- Batches are drawn from a fresh permutation of the training split every epoch; the last
+  batch may be smaller (as Keras does). Training loss and accuracy in the history are the
+  running means over the epoch's batches, each taken before its update (as Keras reports
+  them); validation numbers use the weights at the end of the epoch.
+- Seeds: the split comes from ``rng`` (default ``unvail_model.rng.stream(seed, 0, SPLIT)``);
+  initialisation and shuffles from their own ``torch.Generator``\\ s derived from ``seed``. No
+  global seeding here; ``train_from_files`` (an entry point) also calls
+  ``torch.manual_seed(seed)``.
+- Speed: the loop is ``_fastmlp`` (one flat parameter tensor, hand-written backward, fused
+  Adam, TorchScript), on one intra-op thread (``threads``), which measured fastest.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from unvail_model import rng as rngs
+from unvail_model.samples import Samples, concat_samples, load_samples
+
+from ._fastmlp import FlatMlp
+from .checkpoint import TrainedModel, save_checkpoint, write_atomic
+from .errors import PolicyError
+from .features import FEATURE_SETS, Featurizer, feature_spec
+from .network import PAPER_HIDDEN, BcNetwork, NetworkConfig, glorot_init_
+
+__all__ = ["TrainConfig", "EvalResult", "TrainResult", "train", "evaluate_samples",
+           "evaluate_features", "save_history", "train_from_files", "HISTORY_COLUMNS"]
+
+HISTORY_COLUMNS = ("epoch", "loss", "accuracy", "val_loss", "val_accuracy", "learning_rate",
+                   "seconds")
+_INIT_STREAM = 3_100      # torch generator of the initial weights
+_SHUFFLE_STREAM = 3_200   # torch generator of the per-epoch permutations
+
+
+def _torch_seed(seed: int, kind: int) -> int:
+    state = np.random.SeedSequence(seed, spawn_key=(kind,)).generate_state(1, np.uint64)
+    return int(state[0] & np.uint64(2**63 - 1))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How to train (defaults: the paper's recipe with the ``full`` features)."""
+
+    features: str = "full"
+    epochs: int = 40
+    batch_size: int = 32
+    learning_rate: float = 1e-3
+    decay: float | None = None          # None: learning_rate / epochs (Keras idiom)
+    validation_fraction: float = 0.2
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    seed: int = 0
+    threads: int = 1
+    chunk_steps: int = 250              # steps per call into the compiled loop
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+        def need(ok: bool, name: str, allowed: str) -> None:
+            if not ok:
+                raise PolicyError(f"training option {name} = {getattr(self, name)!r} is "
+                                  f"invalid: {allowed}")
+
+        need(self.features in FEATURE_SETS, "features", f"one of {', '.join(FEATURE_SETS)}")
+        need(isinstance(self.epochs, int) and self.epochs >= 1, "epochs", "an integer >= 1")
+        need(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
+             "an integer >= 1")
+        need(math.isfinite(self.learning_rate) and self.learning_rate > 0, "learning_rate",
+             "a number > 0")
+        need(self.decay is None or (math.isfinite(self.decay) and self.decay >= 0), "decay",
+             "a number >= 0, or None for learning_rate / epochs")
+        need(0.0 <= self.validation_fraction < 1.0, "validation_fraction", "0 <= f < 1")
+        need(isinstance(self.threads, int) and self.threads >= 1, "threads", "an integer >= 1")
+        need(isinstance(self.chunk_steps, int) and self.chunk_steps >= 1, "chunk_steps",
+             "an integer >= 1")
+        NetworkConfig(input_dim=1, output_dim=1, hidden=self.hidden)
+
+    @property
+    def lr_decay(self) -> float:
+        return self.learning_rate / self.epochs if self.decay is None else self.decay
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        d["lr_decay"] = self.lr_decay
+        return d
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Accuracy, mean cross-entropy (natural log) and confusion matrix (rows: expert's UE,
+    columns: learner's UE) of a learner on some samples."""
+
+    accuracy: float
+    loss: float
+    confusion: np.ndarray
+    samples: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"accuracy": self.accuracy, "loss": self.loss, "samples": self.samples,
+                "confusion": self.confusion.tolist()}
+
+
+@dataclass
+class TrainResult:
+    """What ``train`` produced."""
+
+    model: TrainedModel
+    config: TrainConfig
+    history: list[dict[str, float]]
+    metrics: dict[str, EvalResult] = field(default_factory=dict)
+    seconds: float = 0.0
+    steps: int = 0
+    engine: str = ""
+
+    def metrics_dict(self) -> dict[str, Any]:
+        return {name: r.to_dict() for name, r in self.metrics.items()}
+
+
+# -- evaluation --------------------------------------------------------------------------------
+def _metrics(logits: torch.Tensor, y: torch.Tensor, classes: int) -> EvalResult:
+    n = int(y.shape[0])
+    if n == 0:
+        return EvalResult(accuracy=float("nan"), loss=float("nan"),
+                          confusion=np.zeros((classes, classes), dtype=np.int64), samples=0)
+    loss = float(torch.nn.functional.cross_entropy(logits, y, reduction="mean"))
+    pred = logits.argmax(1)
+    confusion = torch.bincount(y * classes + pred, minlength=classes * classes)
+    return EvalResult(accuracy=float((pred == y).double().mean()), loss=loss,
+                      confusion=confusion.reshape(classes, classes).numpy().astype(np.int64),
+                      samples=n)
+
+
+@torch.no_grad()
+def evaluate_features(network: BcNetwork, x: np.ndarray, ue: np.ndarray,
+                      rows: int = 65_536) -> EvalResult:
+    """``EvalResult`` of ``network`` on feature rows ``x`` with expert labels ``ue``."""
+    network.eval()
+    xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+    logits = torch.cat([network(xt[s:s + rows]) for s in range(0, len(xt), rows)]) if len(
+        xt) else torch.empty(0, network.config.output_dim)
+    return _metrics(logits, torch.from_numpy(ue.astype(np.int64)), network.config.output_dim)
+
+
+def evaluate_samples(model: TrainedModel, samples: Samples) -> EvalResult:
+    """Accuracy, loss and confusion matrix of ``model`` on ``samples`` (expert labels)."""
+    if samples.ue_count != model.ue_count:
+        raise PolicyError(f"the model chooses among {model.ue_count} UEs; the data set has "
+                          f"{samples.ue_count}")
+    return evaluate_features(model.network, model.featurizer().samples(samples), samples.ue)
+
+
+# -- training ----------------------------------------------------------------------------------
+def train(train_samples: Samples, *, config: TrainConfig | None = None,
+          test_samples: Samples | None = None, rng: np.random.Generator | None = None,
+          progress: bool = True, provenance: dict[str, Any] | None = None) -> TrainResult:
+    """Train a learner on ``train_samples`` (split 80/20 into train / validation).
+
+    ``test_samples`` (other runs, never trained on) are only evaluated at the end. Returns the
+    model, the per-epoch history and train / validation / test ``EvalResult``\\ s, where the
+    train numbers are those of the final weights on the whole training split.
+    """
+    cfg = config or TrainConfig()
+    n_all = len(train_samples)
+    if n_all < 2:
+        raise PolicyError(f"cannot train on {n_all} samples; record more expert events")
+    spec = feature_spec(cfg.features, train_samples.ue_count)
+    featurizer = Featurizer(spec, queue_limit=train_samples.queue_limit,
+                            sector_count=train_samples.sector_count)
+    if test_samples is not None and (test_samples.ue_count, test_samples.queue_limit,
+                                     test_samples.sector_count) != (
+            train_samples.ue_count, train_samples.queue_limit, train_samples.sector_count):
+        raise PolicyError("the test set's ue_count / queue_limit / sector_count differ from "
+                          "the training set's; use data of the same scenario")
+    split_rng = rng if rng is not None else rngs.stream(cfg.seed, 0, rngs.SPLIT)
+    order = split_rng.permutation(n_all)
+    n_val = int(round(n_all * cfg.validation_fraction))
+    n_val = min(n_val, n_all - 1)
+    val_idx, tr_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
+
+    x_all = featurizer.samples(train_samples)
+    y_all = train_samples.ue.astype(np.int64)
+    x_tr = torch.from_numpy(x_all[tr_idx])
+    y_tr = torch.from_numpy(y_all[tr_idx])
+    x_val, y_val = torch.from_numpy(x_all[val_idx]), torch.from_numpy(y_all[val_idx])
+    n, classes = int(x_tr.shape[0]), spec.ue_count
+    net_cfg = NetworkConfig(input_dim=spec.dim, output_dim=classes, hidden=cfg.hidden)
+
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        network = glorot_init_(BcNetwork(net_cfg),
+                               torch.Generator().manual_seed(_torch_seed(cfg.seed, _INIT_STREAM)))
+        mlp = FlatMlp(net_cfg.sizes)
+        mlp.load_linear(network.layers)
+        shuffle = torch.Generator().manual_seed(_torch_seed(cfg.seed, _SHUFFLE_STREAM))
+        xt_ext = torch.ones(spec.dim + 1, n)
+        xt_ext[:-1] = x_tr.t()
+        onehot = torch.nn.functional.one_hot(y_tr, classes).float()
+        b = cfg.batch_size
+        full_steps, rem = divmod(n, b)
+        steps_per_epoch = full_steps + (1 if rem else 0)
+        lr0, decay = cfg.learning_rate, cfg.lr_decay
+        history: list[dict[str, float]] = []
+        logits = torch.empty(n, classes)
+        iteration = 0
+        t0 = time.perf_counter()
+        for epoch in range(1, cfg.epochs + 1):
+            te = time.perf_counter()
+            perm = torch.randperm(n, generator=shuffle)
+            xp = torch.index_select(xt_ext, 1, perm)
+            yp = y_tr[perm]
+            neg = onehot[perm].mul_(-1.0 / b)
+            if rem:
+                neg[full_steps * b:] *= b / rem
+            loss_sum, correct, seen = 0.0, 0, 0
+            bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch}/{cfg.epochs}", unit="step",
+                       disable=not progress, leave=True, mininterval=0.5)
+            step = 0
+            while step < steps_per_epoch:
+                if step < full_steps:
+                    count = min(cfg.chunk_steps, full_steps - step)
+                    mlp.run(xp, neg, logits, step * b, count, b, lr0=lr0, decay=decay,
+                            iteration=iteration)
+                    rows = slice(step * b, (step + count) * b)
+                else:
+                    count = 1
+                    mlp.run(xp, neg, logits, full_steps * b, 1, rem, lr0=lr0, decay=decay,
+                            iteration=iteration)
+                    rows = slice(full_steps * b, n)
+                step += count
+                iteration += count
+                z, y = logits[rows], yp[rows]
+                loss_sum += float(torch.nn.functional.cross_entropy(z, y, reduction="sum"))
+                correct += int((z.argmax(1) == y).sum())
+                seen += int(y.shape[0])
+                bar.update(count)
+                bar.set_postfix(loss=f"{loss_sum / seen:.4f}", acc=f"{correct / seen:.4f}",
+                                refresh=False)
+            val = _metrics(mlp.logits(x_val), y_val, classes) if n_val else None
+            row = {"epoch": epoch, "loss": loss_sum / seen, "accuracy": correct / seen,
+                   "val_loss": val.loss if val else float("nan"),
+                   "val_accuracy": val.accuracy if val else float("nan"),
+                   "learning_rate": lr0 / (1.0 + decay * iteration),
+                   "seconds": time.perf_counter() - te}
+            history.append(row)
+            bar.set_postfix(loss=f"{row['loss']:.4f}", acc=f"{row['accuracy']:.4f}",
+                            val_loss=f"{row['val_loss']:.4f}",
+                            val_acc=f"{row['val_accuracy']:.4f}")
+            bar.close()
+        seconds = time.perf_counter() - t0
+        mlp.store_linear(network.layers)
+        network.eval()
+        prov = {"trainer": "unvail_policy.train", "config": cfg.to_dict(),
+                "engine": mlp.engine, "steps": iteration, "seconds": seconds,
+                "samples": {"train": n, "validation": n_val,
+                            "test": len(test_samples) if test_samples is not None else 0},
+                "train_data": train_samples.provenance,
+                "test_data": test_samples.provenance if test_samples is not None else None,
+                "torch": torch.__version__, "numpy": np.__version__,
+                "python": platform.python_version()}
+        if provenance:
+            prov.update(provenance)
+        model = TrainedModel(network=network, features=spec,
+                             queue_limit=train_samples.queue_limit,
+                             sector_count=train_samples.sector_count, provenance=prov)
+        metrics = {"train": evaluate_features(network, x_tr.numpy(), y_tr.numpy()),
+                   "validation": evaluate_features(network, x_val.numpy(), y_val.numpy())}
+        if test_samples is not None:
+            metrics["test"] = evaluate_samples(model, test_samples)
+    finally:
+        torch.set_num_threads(previous_threads)
+    return TrainResult(model=model, config=cfg, history=history, metrics=metrics,
+                       seconds=seconds, steps=iteration, engine=mlp.engine)
+
+
+# -- files -------------------------------------------------------------------------------------
+def save_history(out_dir: str | Path, history: Sequence[dict[str, float]]) -> tuple[Path, Path]:
+    """Write ``history.json`` and ``history.csv`` (columns ``HISTORY_COLUMNS``) atomically."""
+    d = Path(out_dir)
+    j, c = d / "history.json", d / "history.csv"
+    write_atomic(j, (json.dumps(list(history), indent=2) + "\n").encode("utf-8"))
+    import io
+
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=HISTORY_COLUMNS, extrasaction="ignore",
+                       lineterminator="\n")
+    w.writeheader()
+    for row in history:
+        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    write_atomic(c, text.getvalue().encode("utf-8"))
+    return j, c
+
+
+def _load_all(paths: Sequence[str | Path]) -> Samples:
+    return concat_samples([load_samples(p) for p in paths])
+
+
+def train_from_files(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path], *,
+                     features: str, out_dir: str | Path, epochs: int = 40,
+                     batch_size: int = 32, seed: int = 0, progress: bool = True,
+                     threads: int = 1, hidden: Sequence[int] = PAPER_HIDDEN) -> TrainResult:
+    """Train on the data sets ``train_paths``, test on ``test_paths``, write a checkpoint.
+
+    ``out_dir`` receives ``weights.pt``, ``config.json``, ``history.json``, ``history.csv`` and
+    ``metrics.json`` (train / validation / test accuracy, loss and confusion matrix).
+    """
+    if not train_paths:
+        raise PolicyError("train_from_files needs at least one training data set")
+    torch.manual_seed(seed)
+    train_set = _load_all(train_paths)
+    test_set = _load_all(test_paths) if test_paths else None
+    cfg = TrainConfig(features=features, epochs=epochs, batch_size=batch_size, seed=seed,
+                      threads=threads, hidden=tuple(hidden))
+    result = train(train_set, config=cfg, test_samples=test_set, progress=progress,
+                   provenance={"train_files": [str(p) for p in train_paths],
+                               "test_files": [str(p) for p in test_paths]})
+    out = Path(out_dir)
+    save_checkpoint(out, result.model)
+    save_history(out, result.history)
+    metrics = {"features": features, "seconds": result.seconds, "steps": result.steps,
+               "engine": result.engine, **result.metrics_dict()}
+    write_atomic(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode("utf-8"))
+    return result

@@ -1,0 +1,130 @@
+"""Simulated time for the nodes, at a fraction of what rclpy's own ``TimeSource`` costs.
+
+With ``use_sim_time`` rclpy's ``TimeSource`` subscribes ``/clock`` on every node and, per
+message, builds a ``rosgraph_msgs/Clock`` Python object, a ``Time`` and a ``Time`` message, and
+sets each clock through ``ROSClock.set_ros_time_override``: about 40 µs per node and event here,
+most of the lockstep graph's budget. The functions below keep every node's clock a ROS clock
+with simulated time active (``use_sim_time`` stays ``True``) and following ``/clock``, but read
+``/clock`` raw (8 bytes of CDR) and set the clock's override directly:
+
+- ``use_raw_clock(node)``: the node's own ``TimeSource`` subscription becomes a raw one (same
+  QoS). Used by every node but the BS (a node started on its own, the way ``ros2 run`` starts
+  it, keeps its own subscription).
+- ``share_clock(nodes)``: nodes in one process follow ``/clock`` through one raw subscription
+  of the first node; the others' subscriptions are removed (the in-process runner).
+- ``ClockSetter``: the publisher of ``/clock`` (the BS) sets its own clock when it publishes,
+  instead of subscribing to itself.
+
+``now()`` of such a node is the last ``/clock`` time, exactly as with rclpy's ``TimeSource``.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Sequence
+
+from rclpy.clock import Clock
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.time import Time
+
+from . import topics
+
+__all__ = ["use_raw_clock", "share_clock", "ClockSetter", "sim_time_active"]
+
+_ROS_TIME = _rclpy.ClockType.ROS_TIME
+_TIME_POINT = _rclpy.rcl_time_point_t
+_UNPACK = struct.Struct("<iI").unpack_from
+
+
+def sim_time_active(node: Node) -> bool:
+    """Whether ``node``'s clock follows simulated time (``use_sim_time`` is on)."""
+    return bool(node.get_clock().ros_time_is_active)
+
+
+def _clock_callback(node: Node, clocks: Sequence[Clock]) -> Callable[[bytes], None]:
+    """A raw ``/clock`` callback that sets every clock in ``clocks`` and keeps the node's
+    ``TimeSource`` informed (``attach_clock`` starts a new clock from the last time)."""
+    last = _last_time(node)
+    setters = tuple(c.handle.set_ros_time_override for c in clocks)
+
+    if len(setters) == 1:
+        (set_one,) = setters
+
+        def on_clock(data: bytes) -> None:
+            sec, nsec = _UNPACK(data, 4)
+            point = _TIME_POINT(sec * 1_000_000_000 + nsec, _ROS_TIME)
+            set_one(point)
+            last._time_handle = point
+    else:
+        def on_clock(data: bytes) -> None:
+            sec, nsec = _UNPACK(data, 4)
+            point = _TIME_POINT(sec * 1_000_000_000 + nsec, _ROS_TIME)
+            for set_ros_time in setters:
+                set_ros_time(point)
+            last._time_handle = point
+    return on_clock
+
+
+def _last_time(node: Node) -> Time:
+    """The ``Time`` the node's ``TimeSource`` hands a newly attached clock, made ours to update
+    in place (one attribute store per message instead of a new ``Time``)."""
+    last = Time(nanoseconds=node._time_source._last_time_set.nanoseconds,
+                clock_type=_ROS_TIME)
+    node._time_source._last_time_set = last
+    return last
+
+
+def _replace_subscription(node: Node, clocks: Sequence[Clock]) -> bool:
+    source = node._time_source
+    old = source._clock_sub
+    if old is None:
+        return False
+    qos = old.qos_profile
+    node.destroy_subscription(old)
+    callback = _clock_callback(node, clocks)
+    source._clock_sub = node.create_subscription(
+        topics.msg_class(topics.CLOCK_TYPE), topics.CLOCK, callback, qos, raw=True)
+    return True
+
+
+def use_raw_clock(node: Node) -> bool:
+    """Make ``node``'s ``TimeSource`` read ``/clock`` raw; ``False`` if the node does not use
+    simulated time (then nothing changes)."""
+    return _replace_subscription(node, [node.get_clock()])
+
+
+def share_clock(nodes: Sequence[Node]) -> None:
+    """Let every node of ``nodes`` (one process, one context) follow ``/clock`` through a
+    single raw subscription on ``nodes[0]``. Nodes without simulated time are left alone."""
+    sim = [n for n in nodes if n._time_source._clock_sub is not None]
+    if not sim:
+        return
+    for n in sim[1:]:
+        source = n._time_source
+        n.destroy_subscription(source._clock_sub)
+        source._clock_sub = None
+    _replace_subscription(sim[0], [n.get_clock() for n in sim])
+
+
+class ClockSetter:
+    """For the node that publishes ``/clock``: sets the node's own clock to each time it
+    publishes, in place of a subscription to itself (which would add a delivery per event and
+    nothing else). Does nothing if the node does not use simulated time."""
+
+    __slots__ = ("_set", "_last", "active")
+
+    def __init__(self, node: Node) -> None:
+        source = node._time_source
+        self.active = source._clock_sub is not None
+        if self.active:
+            node.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+        self._set = node.get_clock().handle.set_ros_time_override
+        self._last = _last_time(node)
+
+    def __call__(self, ns: int) -> None:
+        if self.active:
+            point = _TIME_POINT(ns, _ROS_TIME)
+            self._set(point)
+            self._last._time_handle = point

@@ -1,0 +1,170 @@
+"""Shared fixtures: the repository root, a ROS domain of its own per test, one colcon build.
+
+ROS isolation follows /work/shared/ROS_NOTES.md: every test that touches DDS asks for
+``ros_domain_id`` (a domain no other test of this session uses at the same time) and builds
+its own ``rclpy.Context``. ``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF`` keeps a test's traffic inside
+its process; tests that start other processes use ``colcon_env``, which opens discovery to
+localhost for them while the domain id keeps them apart from everyone else.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+# The seven ament_python packages under src/, in dependency order.
+ROS_PACKAGES = (
+    "unvail_model",
+    "unvail_ros",
+    "unvail_policy",
+    "unvail_ue",
+    "unvail_bs",
+    "unvail_uav",
+    "unvail",
+)
+
+# Domain ids 0..232 work; 0 is everyone's default and ids above 101 put ports in the
+# ephemeral range (ROS_NOTES), so tests draw from 1..100.
+DOMAIN_ID_FIRST = 1
+DOMAIN_ID_LAST = 100
+
+COLCON_TIMEOUT_S = 600
+COLCON_LOG_TAIL_LINES = 60
+
+_domain_counter = itertools.count()
+
+
+def _xdist_worker() -> tuple[int, int]:
+    """(index, count) of this pytest-xdist worker; (0, 1) without xdist."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or "1")
+    index = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+    return index, max(count, 1)
+
+
+def next_ros_domain_id() -> int:
+    """A fresh domain id in 1..100: each xdist worker cycles through its own block of ids.
+
+    Ids repeat only after a worker has used its whole block, by which time the tests that
+    held them are over; two workers never share an id.
+    """
+    index, count = _xdist_worker()
+    span = DOMAIN_ID_LAST - DOMAIN_ID_FIRST + 1
+    block = max(1, span // count)
+    offset = (index * block) % span
+    return DOMAIN_ID_FIRST + offset + next(_domain_counter) % block
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The repository root (the folder with pyproject.toml)."""
+    return REPO_ROOT
+
+
+@pytest.fixture
+def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
+    """Give this test its own ROS_DOMAIN_ID (set in os.environ until the test ends).
+
+    Also sets ROS_AUTOMATIC_DISCOVERY_RANGE=OFF, so participants only find each other inside
+    this process. Create the test's ``rclpy.Context`` after requesting this fixture: rcl reads
+    both variables when a context is initialised.
+    """
+    domain_id = next_ros_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    return domain_id
+
+
+def _log_tail(path: Path, lines: int = COLCON_LOG_TAIL_LINES) -> str:
+    text = path.read_text(errors="replace").splitlines() if path.exists() else []
+    return "\n".join(text[-lines:])
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
+    """Build src/ with ``colcon build`` once per session; return the install base.
+
+    The layout is colcon's default (isolated): ``<install>/<pkg>/lib/<pkg>/<executable>`` is
+    what ``ros2 run <pkg> <executable>`` starts on a full ROS install. The build uses the
+    Python that runs the tests, so the executables' shebang is that (venv) Python. colcon's
+    output goes to ``colcon_build.log`` beside the install; a failure shows its tail.
+    """
+    base = tmp_path_factory.mktemp("colcon")
+    python_bin = Path(sys.executable).parent
+    colcon = python_bin / "colcon"
+    if not colcon.exists():
+        pytest.fail(f"colcon is not installed next to {sys.executable}; run `make .venv`")
+    env = dict(os.environ)
+    env["PATH"] = f"{python_bin}{os.pathsep}{env.get('PATH', '')}"
+    env["COLCON_HOME"] = str(base / "colcon_home")  # ignore a developer's ~/.colcon defaults
+    for underlay in ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
+        env.pop(underlay, None)
+    install = base / "install"
+    log_file = base / "colcon_build.log"
+    command = [
+        str(colcon), "--log-base", str(base / "log"),
+        "build",
+        "--base-paths", str(repo_root / "src"),
+        "--build-base", str(base / "build"),
+        "--install-base", str(install),
+        "--parallel-workers", "2",
+        "--event-handlers", "console_cohesion-", "console_direct-", "console_start_end-",
+        "console_stderr+", "status-", "summary+", "desktop_notification-", "terminal_title-",
+    ]
+    with log_file.open("w") as out:
+        try:
+            result = subprocess.run(
+                command, cwd=base, env=env, stdin=subprocess.DEVNULL, stdout=out,
+                stderr=subprocess.STDOUT, timeout=COLCON_TIMEOUT_S, check=False,
+            )
+        except subprocess.TimeoutExpired:
+            pytest.fail(
+                f"colcon build did not finish in {COLCON_TIMEOUT_S} s; last lines of "
+                f"{log_file}:\n{_log_tail(log_file)}"
+            )
+    if result.returncode != 0:
+        pytest.fail(
+            f"colcon build failed (exit {result.returncode}); per-package logs in "
+            f"{base / 'log'}; last lines of {log_file}:\n{_log_tail(log_file)}"
+        )
+    return install
+
+
+@pytest.fixture
+def colcon_env(colcon_install: Path, ros_domain_id: int) -> Callable[..., dict[str, str]]:
+    """Return ``make_env(**overrides)``: an environment for running the colcon-built
+    executables as separate processes, like a shell that sourced ``install/setup.bash``.
+
+    It puts every package's site-packages on PYTHONPATH (ahead of the venv's editable
+    install) and its prefix on AMENT_PREFIX_PATH, keeps this test's ROS_DOMAIN_ID and sets
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST so the processes find each other. A test that
+    joins their graph from its own process must set LOCALHOST too before creating its
+    Context. ``make_env`` reads os.environ when called, so call it inside the test.
+    """
+
+    def make_env(**overrides: str) -> dict[str, str]:
+        env = dict(os.environ)
+        prefixes = [colcon_install / name for name in reversed(ROS_PACKAGES)]
+        site_dirs = [
+            str(path) for prefix in prefixes for path in sorted(
+                (prefix / "lib").glob("python3*/site-packages")
+            )
+        ]
+        old_pythonpath = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+        env["PYTHONPATH"] = os.pathsep.join(site_dirs + old_pythonpath)
+        env["AMENT_PREFIX_PATH"] = os.pathsep.join(str(p) for p in prefixes)
+        env["ROS_DOMAIN_ID"] = str(ros_domain_id)
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        env.update(overrides)
+        return env
+
+    return make_env
