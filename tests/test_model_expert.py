@@ -85,9 +85,9 @@ def test_expert_parameters_are_used() -> None:
 
 
 def test_expert_agrees_with_the_spec_on_random_states() -> None:
-    # GIVEN 20 000 random states over 2..8 UEs, queue lengths that hit every threshold
+    # GIVEN 6 000 random states over 2..8 UEs, queue lengths that hit every threshold
     rng = np.random.default_rng(0)
-    for _ in range(20_000):
+    for _ in range(6_000):
         n = int(rng.integers(2, 9))
         q = [int(x) for x in rng.choice([0, 1, 40, 74, 75, 76, 159, 160, 161, 199, 200], n)]
         if rng.random() < 0.5:

@@ -52,7 +52,15 @@ ROSDEP_KEYS = {
 ROS_MODULES = {"rclpy", "ament_index_python", "rosidl_runtime_py", "launch", "launch_ros"}
 # Imported module -> pip distribution, for run dependencies that have no rosdep key; these
 # must be pinned in requirements.txt instead (package.xml says so in a comment).
-PIP_ONLY = {"rosbags": "rosbags", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support"}
+PIP_ONLY = {
+    "rosbags": "rosbags",
+    "mcap": "mcap",
+    "mcap_ros2": "mcap-ros2-support",
+    "lz4": "lz4",
+    "backports": "backports.zstd",
+}
+# Standard-library modules of newer Pythons, imported with a fallback (compression.zstd: 3.14).
+NEWER_STDLIB = {"compression"}
 # "pkg/msg/Name" strings: message types loaded by name (unvail_ros.topics.msg_class).
 MSGTYPE = re.compile(r"^([a-z][a-z0-9_]*)/(?:msg|srv|action)/[A-Z][A-Za-z0-9]*$")
 
@@ -147,7 +155,7 @@ def test_package_xml_declares_what_the_code_imports(package: str) -> None:
     problems = []
     for module, path, line in _imports_of(package):
         where = f"{path.relative_to(REPO_ROOT)}:{line}"
-        if module in sys.stdlib_module_names or module == package:
+        if module in sys.stdlib_module_names or module in NEWER_STDLIB or module == package:
             continue
         if module in PIP_ONLY:
             if canonicalize_name(PIP_ONLY[module]) not in pins:

@@ -8,8 +8,14 @@ import pytest
 
 from unvail_model import PAPER, ExpertPolicy, run_direct
 from unvail_model.policy import Observation, Policy
-from unvail_policy import (POLICY_NAMES, CheckpointError, MaxQueuePolicy, PolicyError,
-                           RoundRobinPolicy, make_policy)
+from unvail_policy import (
+    POLICY_NAMES,
+    CheckpointError,
+    MaxQueuePolicy,
+    PolicyError,
+    RoundRobinPolicy,
+    make_policy,
+)
 
 SECTORS = PAPER.ue_sectors
 

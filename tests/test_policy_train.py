@@ -15,8 +15,13 @@ from unvail_model.samples import Samples, expert_samples, save_samples
 from unvail_policy import PolicyError
 from unvail_policy._fastmlp import FlatMlp, scripted_chunk, train_chunk
 from unvail_policy.network import BcNetwork, NetworkConfig, glorot_init_
-from unvail_policy.train import (HISTORY_COLUMNS, TrainConfig, evaluate_samples, train,
-                                 train_from_files)
+from unvail_policy.train import (
+    HISTORY_COLUMNS,
+    TrainConfig,
+    evaluate_samples,
+    train,
+    train_from_files,
+)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +69,7 @@ def test_fast_step_equals_autograd_and_torch_adam(engine: str) -> None:
     assert torch.allclose(torch.cat(ref), logits, atol=1e-5)
     copy = BcNetwork(cfg)
     mlp.store_linear(copy.layers)
-    for a, b in zip(net.parameters(), copy.parameters()):
+    for a, b in zip(net.parameters(), copy.parameters(), strict=True):
         assert torch.allclose(a, b, atol=1e-6)
 
 
@@ -89,7 +94,8 @@ def test_training_is_reproducible(data: tuple[Samples, Samples]) -> None:
     cfg = TrainConfig(features="paper", epochs=1, seed=3)
     a = train(train_set, config=cfg, progress=False)
     b = train(train_set, config=cfg, progress=False)
-    for pa, pb in zip(a.model.network.parameters(), b.model.network.parameters()):
+    for pa, pb in zip(a.model.network.parameters(), b.model.network.parameters(),
+                      strict=True):
         assert torch.equal(pa, pb)
     c = train(train_set, config=TrainConfig(features="paper", epochs=1, seed=4),
               progress=False)

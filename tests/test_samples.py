@@ -11,9 +11,18 @@ import pytest
 from unvail_model import PAPER, ExpertPolicy, run_direct
 from unvail_model.errors import UnvailError
 from unvail_model.orbit import sector_distance
-from unvail_model.samples import (ARRAY_FIELDS, DatasetError, SampleRecorder, Samples,
-                                  concat_samples, expert_samples, load_samples, save_samples,
-                                  samples_from_records, split_by_run)
+from unvail_model.samples import (
+    ARRAY_FIELDS,
+    DatasetError,
+    SampleRecorder,
+    Samples,
+    concat_samples,
+    expert_samples,
+    load_samples,
+    samples_from_records,
+    save_samples,
+    split_by_run,
+)
 
 SMALL = PAPER.replace(events_per_frame=200)
 
@@ -79,7 +88,7 @@ def test_failed_write_leaves_no_partial_file(tmp_path: Path, samples: Samples,
 
     monkeypatch.setattr(np, "savez", broken_savez)
     # WHEN saving over it fails
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(OSError, match=r"disk full"):
         save_samples(target, samples.select(slice(0, 10)))
     # THEN the old file is intact and no temp file remains
     assert target.read_bytes() == before
@@ -91,16 +100,16 @@ def test_failed_write_leaves_no_partial_file(tmp_path: Path, samples: Samples,
 
 def test_missing_and_corrupt_files_raise_dataset_error(tmp_path: Path,
                                                        samples: Samples) -> None:
-    with pytest.raises(DatasetError, match="does not exist"):
+    with pytest.raises(DatasetError, match=r"does not exist"):
         load_samples(tmp_path / "nope.npz")
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip at all")
-    with pytest.raises(DatasetError, match="bad.npz.*corrupt"):
+    with pytest.raises(DatasetError, match=r"bad.npz.*corrupt"):
         load_samples(bad)
     good = save_samples(tmp_path / "good.npz", samples)
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    with pytest.raises(DatasetError, match="truncated.npz"):
+    with pytest.raises(DatasetError, match=r"truncated.npz"):
         load_samples(truncated)
     assert issubclass(DatasetError, UnvailError)
 
@@ -108,7 +117,7 @@ def test_missing_and_corrupt_files_raise_dataset_error(tmp_path: Path,
 def test_missing_arrays_are_named(tmp_path: Path, samples: Samples) -> None:
     path = tmp_path / "partial.npz"
     np.savez(path, queue_lengths=samples.queue_lengths, ue=samples.ue)
-    with pytest.raises(DatasetError, match="partial.npz lacks the arrays active_ue"):
+    with pytest.raises(DatasetError, match=r"partial.npz lacks the arrays active_ue"):
         load_samples(path)
 
 
@@ -123,23 +132,23 @@ def test_newer_format_version_is_refused(tmp_path: Path, samples: Samples) -> No
     arrays = {n[:-4]: np.load(io.BytesIO(b)) for n, b in members.items()}
     arrays["metadata"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     np.savez(path, **arrays)
-    with pytest.raises(DatasetError, match="format version 99"):
+    with pytest.raises(DatasetError, match=r"format version 99"):
         load_samples(path)
 
 
 def test_validation_rejects_bad_shapes_and_values(samples: Samples) -> None:
     fields = {name: getattr(samples, name) for name in ARRAY_FIELDS}
-    with pytest.raises(DatasetError, match="ue has 3 rows"):
+    with pytest.raises(DatasetError, match=r"ue has 3 rows"):
         Samples(**{**fields, "ue": samples.ue[:3]}, queue_limit=200, sector_count=36)
-    with pytest.raises(DatasetError, match="ue_sectors has 4 columns"):
+    with pytest.raises(DatasetError, match=r"ue_sectors has 4 columns"):
         Samples(**{**fields, "ue_sectors": samples.ue_sectors[:, :4]}, queue_limit=200,
                 sector_count=36)
-    with pytest.raises(DatasetError, match="queue_lengths has value"):
+    with pytest.raises(DatasetError, match=r"queue_lengths has value"):
         Samples(**fields, queue_limit=10, sector_count=36)
-    with pytest.raises(DatasetError, match="move has value 3"):
+    with pytest.raises(DatasetError, match=r"move has value 3"):
         Samples(**{**fields, "move": np.full(len(samples), 3)}, queue_limit=200,
                 sector_count=36)
-    with pytest.raises(DatasetError, match="dtype float"):
+    with pytest.raises(DatasetError, match=r"dtype float"):
         Samples(**{**fields, "ue": samples.ue.astype(float)}, queue_limit=200,
                 sector_count=36)
 
@@ -159,7 +168,7 @@ def test_concat_refuses_different_ue_counts(samples: Samples) -> None:
     three = PAPER.replace(ue_count=3, arrival_rates=(3.0, 5.0, 10.0), ue_sectors=(27, 5, 22),
                           events_per_frame=50)
     other = expert_samples(three, [0], 1)
-    with pytest.raises(DatasetError, match="different ue_count: part 0 has 5, part 1 has 3"):
+    with pytest.raises(DatasetError, match=r"different ue_count: part 0 has 5, part 1 has 3"):
         concat_samples([samples, other])
 
 

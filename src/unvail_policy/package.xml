@@ -14,6 +14,7 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>unvail_model</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -248,8 +248,10 @@ def read_mcap_summary(path: str | Path, f: IO[bytes] | None = None) -> McapSumma
     schemas: dict[int, str] = {}
     pending_channels: list[tuple[int, int, str, str]] = []
     cur = _Cursor(block, where)
+    seen: set[int] = set()
     while cur.pos < cur.end:
         op = cur.u8()
+        seen.add(op)
         length = cur.u64()
         rec = _Cursor(block, f"{where} (summary record at byte {summary_start + cur.pos})",
                       cur.pos, cur.pos + length)
@@ -287,18 +289,23 @@ def read_mcap_summary(path: str | Path, f: IO[bytes] | None = None) -> McapSumma
         raise BagReadError(f"{where} has messages but no chunk index in its summary; rewrite "
                            "it with `mcap recover`")
     out.chunks.sort(key=lambda c: c.start)
+    if not any(op == _OP_METADATA_INDEX for op in seen):
+        out.metadata = _scan_metadata(f, summary_start, where)
     if not out.has_statistics:
-        out.message_counts = _count_messages(f, out.chunks, where)
+        out.message_counts = _count_messages(f, out, where)
     return out
 
 
-def _count_messages(f: IO[bytes], chunks: Sequence[McapChunk], where: str) -> dict[int, int]:
-    """Per-channel message counts from the chunks' message indexes (no statistics record)."""
+def _count_messages(f: IO[bytes], summary: McapSummary, where: str) -> dict[int, int]:
+    """Per-channel message counts without a statistics record: from the chunks' message
+    indexes, or by walking a chunk's records where it has none."""
     counts: dict[int, int] = {}
-    for chunk in chunks:
+    for chunk in summary.chunks:
         if not chunk.message_index_offsets:
-            raise BagReadError(f"{where} has neither a statistics record nor message "
-                               "indexes; rewrite it with `mcap recover`")
+            _, offsets, _ = _chunk_messages(f, chunk, tuple(summary.channels), where)
+            for cid, o in offsets.items():
+                counts[cid] = counts.get(cid, 0) + len(o)
+            continue
         for cid, off in chunk.message_index_offsets.items():
             cur = _Cursor(_read_at(f, off, 1 + 8 + 2 + 4, where), where)
             if cur.u8() != _OP_MESSAGE_INDEX:
@@ -307,6 +314,23 @@ def _count_messages(f: IO[bytes], chunks: Sequence[McapChunk], where: str) -> di
             cur.u16()
             counts[cid] = counts.get(cid, 0) + cur.u32() // 16
     return counts
+
+
+def _scan_metadata(f: IO[bytes], end: int, where: str) -> dict[str, dict[str, str]]:
+    """Metadata records found by walking the data section's record headers (a file whose
+    summary has no metadata index); chunks are skipped by their length, not read."""
+    out: dict[str, dict[str, str]] = {}
+    pos = len(MAGIC)
+    while pos + 9 <= end:
+        op, length = struct.unpack("<BQ", _read_at(f, pos, 9, where))
+        if op == _OP_METADATA:
+            cur = _Cursor(_read_at(f, pos + 9, length, where), where)
+            name = cur.string()
+            out[name] = cur.string_map()
+        elif op == _OP_FOOTER or op == 0x0F:  # footer, or data end: the data section is over
+            break
+        pos += 9 + length
+    return out
 
 
 def _read_metadata_record(f: IO[bytes], offset: int, length: int,
@@ -441,8 +465,10 @@ class _Layout:
             raise BagReadError(f"{where} is corrupt: a {self.topic} message index points "
                                "outside its chunk")
         ops = buf[offsets]
-        lengths = buf[offsets[:, None] + np.arange(1, 9)].view("<u8")[:, 0]
-        bad = (ops != _OP_MESSAGE) | (lengths != self.record_length)
+        lengths = buf[offsets[:, None] + np.arange(1, 9)].view("<u8")[:, 0].astype(np.int64)
+        # A payload that crossed DDS between processes may carry up to 3 padding bytes.
+        extra = lengths - self.record_length
+        bad = (ops != _OP_MESSAGE) | (extra < 0) | (extra > 3)
         if bad.any():
             i = int(np.argmax(bad))
             if ops[i] != _OP_MESSAGE:
@@ -453,7 +479,7 @@ class _Layout:
                 f"have the layout of this scenario's {self.topic} records "
                 f"({self.record_length - 22} bytes): a different UE count, or not a record "
                 "of this project")
-        if int(offsets.max()) + 9 + self.record_length > buf.size:
+        if int((offsets + lengths).max()) + 9 > buf.size:
             raise BagReadError(f"{where} is corrupt: a {self.topic} message runs past its "
                                "chunk")
         ends = offsets[[0, -1]]
@@ -761,7 +787,8 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
             sources.append(src)
     finally:
         bar.close()
-    scenarios = [s["scenario"] for s in sources]
+    # The scenario common to every bag; `runs` is per recording (the runs are listed below).
+    scenarios = [{k: v for k, v in s["scenario"].items() if k != "runs"} for s in sources]
     provenance = {
         "source": "bags",
         "created_by": f"unvail {__version__} (unvail.dataset.samples_from_bags)",

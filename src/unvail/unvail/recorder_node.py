@@ -1,10 +1,13 @@
 """The recorder node: writes the graph's topics into a rosbag2/MCAP bag, like ``ros2 bag record``.
 
 It subscribes with ``raw=True`` (the CDR bytes go to the bag untouched) and reliable QoS with a
-deep history (``unvail_ros.qos.RECORDER_QOS``), so a lockstep run loses no message: the BS
-starts only when the recorder is matched (its ``extra_subscribers`` parameter). The log time of
-a message is its own simulated time (see ``unvail.bag``); messages of topics whose bytes carry
-no time (when it records foreign topics) get the node clock's receive time.
+deep history (``unvail_ros.qos.RECORDER_QOS``; transient local where the publishers offer it,
+see ``subscription_qos``), so a lockstep run loses no message: the BS starts only when the
+recorder is matched (its ``extra_subscribers`` parameter), and a protocol topic matched a moment
+late still delivers what it published before. The log time of a message is its own simulated
+time (see ``unvail.bag``); messages of topics whose bytes carry no time (foreign topics) get
+the node clock's receive time. Between processes, DDS may pad a payload with up to 3 zero bytes
+to a multiple of 4; the recorder stores what it receives, as ``ros2 bag record`` does.
 
 In the in-process runner it is one more node of the executor; on its own:
 
@@ -19,6 +22,7 @@ Ctrl-C or SIGTERM closes the bag (index and ``metadata.yaml`` written).
 from __future__ import annotations
 
 import signal
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,13 +39,12 @@ from rclpy.subscription import Subscription
 from unvail_model.config import ScenarioConfig
 from unvail_model.errors import ConfigError
 from unvail_ros import topics as graph_topics
-from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import RECORDER_QOS
 
 from .bag import BagError, BagWriter, bag_custom_data, log_time_function, offered_qos
 
-__all__ = ["BagRecorderNode", "main", "default_bag_path", "subscription_qos"]
+__all__ = ["BagRecorderNode", "main", "run_recorder", "default_bag_path", "subscription_qos"]
 
 
 def default_bag_path() -> str:
@@ -247,14 +250,54 @@ class BagRecorderNode(Node):
         super().destroy_node()
 
 
-def _ignore_sigint(signum: int, frame: object) -> None:
-    """SIGINT stops the spin through rclpy's own handler (the context shuts down, the spin
-    returns); Python's KeyboardInterrupt could otherwise land in the middle of a write."""
+def run_recorder(args: list[str] | None = None) -> int:
+    """Record until SIGINT or SIGTERM, then close the bag; returns the exit code (130 after a
+    signal, 2 for a configuration error).
+
+    ``unvail_ros.node_main.run_node`` is not used: in rclpy 7.1.6 an ``EventsExecutor`` spinning
+    without a timeout ignores SIGINT/SIGTERM (measured: the process has to be killed, which
+    leaves no index and no metadata.yaml). Here rclpy installs no signal handler, Python's
+    handlers set a flag, and the executor spins in 0.25 s slices; the context is still valid
+    at the end, so messages already received are drained into the bag before it closes.
+    """
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
+
+    from unvail_model.errors import UnvailError
+
+    stop: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node: BagRecorderNode | None = None
+    try:
+        try:
+            node = BagRecorderNode()
+        except UnvailError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        executor = EventsExecutor()
+        executor.add_node(node)
+        never = Future()
+        while not stop:
+            executor.spin_until_future_complete(never, timeout_sec=0.25)
+        executor.shutdown()
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()  # drains and closes the bag
+        rclpy.try_shutdown()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def main(args: list[str] | None = None) -> None:
-    signal.signal(signal.SIGINT, _ignore_sigint)  # before rclpy.init, which chains to it
-    raise SystemExit(run_node(BagRecorderNode, args))
+    raise SystemExit(run_recorder(args))
 
 
 if __name__ == "__main__":

@@ -30,6 +30,10 @@ __all__ = ["EmulationResult", "run_scenario", "ENGINES", "RunnerError"]
 
 ENGINES = ("graph", "direct")
 
+#: In the in-process graph, the UAV and UE nodes follow ``/clock`` through one shared
+#: subscription (``unvail_ros.sim_time.share_clock``) instead of one each.
+SHARE_CLOCK = True
+
 
 class RunnerError(UnvailError):
     """The emulation could not run (bad engine, graph never became ready, ...)."""
@@ -268,6 +272,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
     from rclpy.signals import SignalHandlerOptions
     from unvail_bs.bs_node import BsNode
     from unvail_ros.node_main import spin_until_done
+    from unvail_ros.sim_time import share_clock
     from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
 
@@ -295,6 +300,9 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
                       parameter_overrides=_parameters(scenario, ue_id=i, **common))
                for i in range(scenario.ue_count)]
         nodes += [bs, uav, *ues]
+        if SHARE_CLOCK:
+            # One process: the UAV and UE clocks follow /clock through one subscription.
+            share_clock([uav, *ues])
         if result.trace is not None:
             bs.trace = result.trace
         bs.on_frame = frame_done

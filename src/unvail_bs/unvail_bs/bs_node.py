@@ -19,16 +19,18 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
+
 from unvail_model.clock import EventClock, ros_time_ns
 from unvail_model.errors import ConfigError
 from unvail_model.metrics import EventRecord, FrameMetrics, RunMetrics
 from unvail_model.orbit import HOVER
 from unvail_model.output import FramesWriter, write_json_atomic
 from unvail_ros import topics
-from unvail_ros.codec import RecordCodec, encode_clock
+from unvail_ros.codec import RecordCodec, encode_clock, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import CLOCK_QOS, PROTOCOL_QOS, TELEMETRY_QOS
+from unvail_ros.sim_time import ClockSetter
 
 __all__ = ["BsNode", "RunStatus", "main"]
 
@@ -62,6 +64,7 @@ class BsNode(Node):
         declare(self, "first_run", 0, "index of the first run (runs first_run .. +runs-1)")
         self.scenario = s = declare_scenario(self)
         self.n = s.ue_count
+        self._decision_delay = s.decision_delay
         self.first_run = int(get(self, "first_run"))
         self.extra_subscribers = int(get(self, "extra_subscribers"))
         self.discovery_timeout = float(get(self, "discovery_timeout"))
@@ -81,26 +84,36 @@ class BsNode(Node):
         self.started_at: float | None = None
         self.finished_at: float | None = None
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
-        self._tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS))
-        self._bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS))
-        self._x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(self.n)))
-        self._relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS))
+        n = self.n
+        # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
+        self._pack_tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS)).packer()
+        self._unpack_bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS)
+                                       ).unpacker(("queue_length", "dropped", "sector"))
+        self._pack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).packer()
+        self._unpack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)
+                                         ).unpacker()
         self._fm = RecordCodec(topics.Record(topics.FRAME_METRICS, topics.frame_metrics_fields()))
         self.clock_pub = self.create_publisher(topics.msg_class(topics.CLOCK_TYPE),
                                                topics.CLOCK, CLOCK_QOS)
         self.tick_pub = self.create_publisher(fma, topics.TICK, PROTOCOL_QOS)
         self.x2_pub = self.create_publisher(fma, topics.X2, PROTOCOL_QOS)
         self.fm_pub = self.create_publisher(fma, topics.FRAME_METRICS, TELEMETRY_QOS)
+        self._send_clock = raw_publish(self.clock_pub)
+        self._send_tick = raw_publish(self.tick_pub)
+        self._send_x2 = raw_publish(self.x2_pub)
+        # The BS is the time reference: it sets its own clock to each /clock it publishes.
+        self._set_clock = ClockSetter(self)
+        # Event state: the BSRs of the current event, as decoded (floats).
+        self._queue = [0.0] * n
+        self._sectors = [0.0] * n
+        self._drops = [0.0] * n
+        self._got = 0
+        self._index: tuple[int, int, int, float] = (0, 0, 0, 0.0)
         self._bsr_subs = [
             self.create_subscription(fma, topics.bsr_topic(i), self._make_bsr_cb(i),
-                                     PROTOCOL_QOS, raw=True) for i in range(self.n)]
+                                     PROTOCOL_QOS, raw=True) for i in range(n)]
         self._relay_sub = self.create_subscription(fma, topics.RELAY, self.on_relay,
                                                    PROTOCOL_QOS, raw=True)
-        # Event state.
-        self._queue = [0] * self.n
-        self._sectors = [0] * self.n
-        self._drops = [0] * self.n
-        self._got = 0
         self._clock: EventClock | None = None
         self._metrics: RunMetrics | None = None
         self._writer: FramesWriter | None = None
@@ -144,9 +157,9 @@ class BsNode(Node):
         if time.monotonic() - self._wait_started > self.discovery_timeout:
             self._ready_timer.cancel()
             self.get_logger().error(
-                "gave up waiting for the graph after %.0f s; not matched: %s. Start the UE "
-                "nodes (ue_id 0..%d) and the UAV node with the same parameter file and "
-                "ROS_DOMAIN_ID." % (self.discovery_timeout, "; ".join(missing[:6]), self.n - 1))
+                f"gave up waiting for the graph after {self.discovery_timeout:.0f} s; not "
+                f"matched: {'; '.join(missing[:6])}. Start the UE nodes (ue_id 0..{self.n - 1}) "
+                "and the UAV node with the same parameter file and ROS_DOMAIN_ID.")
             self.exit_code = 3
             self._finish()
 
@@ -166,53 +179,51 @@ class BsNode(Node):
         self._metrics = RunMetrics(run, s.packet_length)
         self._publish_event()
 
+    # The callbacks below run once or more per event: bound C calls, few attribute lookups.
     def _publish_event(self) -> None:
         c = self._clock
         assert c is not None
         self._got = 0
-        run, frame, event, t = c.run, c.frame, c.event, c.time
-        self.clock_pub.publish(encode_clock(ros_time_ns(run, t)))
-        self.tick_pub.publish(self._tick.encode((run, frame, event, t)))
+        run, event, t = c.run, c.event, c.time
+        frame = event // c.events_per_frame
+        self._index = (run, frame, event, t)
+        ns = ros_time_ns(run, t)
+        self._set_clock(ns)
+        self._send_clock(encode_clock(ns))
+        self._send_tick(self._pack_tick(run, frame, event, t))
 
     def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
-        def on_bsr(data: bytes) -> None:
-            v = self._bsr.decode_unchecked(data)
-            self._queue[i] = int(v[5])
-            self._drops[i] = int(v[6])
-            self._sectors[i] = int(v[8])
-            self._got += 1
-            if self._got == self.n:
-                self._publish_x2()
-        return on_bsr
+        unpack, n = self._unpack_bsr, self.n
+        queue, drops, sectors = self._queue, self._drops, self._sectors
 
-    def _publish_x2(self) -> None:
-        c = self._clock
-        assert c is not None
-        self.x2_pub.publish(self._x2.encode(
-            (c.run, c.frame, c.event, c.time, self.n, *self._queue, *self._sectors,
-             sum(self._drops))))
+        def on_bsr(data: bytes) -> None:
+            queue[i], drops[i], sectors[i] = unpack(data)
+            self._got += 1
+            if self._got == n:
+                self._send_x2(self._pack_x2(*self._index, n, *queue, *sectors, sum(drops)))
+        return on_bsr
 
     def on_relay(self, data: bytes) -> None:
         (run, frame_f, event_f, t, ue, move, active, before, sector, distance, delivered,
-         demand, service, energy, switched, battery) = self._relay.decode_unchecked(data)
+         demand, service, energy, switched, battery) = self._unpack_relay(data)
         c, m = self._clock, self._metrics
         assert c is not None and m is not None
         frame = int(frame_f)
-        dropped = sum(self._drops)
+        dropped = int(sum(self._drops))
         was_delivered = delivered > 0.5
         if self.trace is not None:
             self.trace.append(EventRecord(
-                int(run), frame, int(event_f), t, tuple(self._queue), int(active), int(before),
-                int(ue), int(move), int(sector), int(distance), was_delivered, demand, service,
-                energy, battery, dropped))
-        c.advance(service if was_delivered else self.scenario.decision_delay)
+                int(run), frame, int(event_f), t, tuple(map(int, self._queue)), int(active),
+                int(before), int(ue), int(move), int(sector), int(distance), was_delivered,
+                demand, service, energy, battery, dropped))
+        c.advance(service if was_delivered else self._decision_delay)
         closed = m.add_event(frame, dropped, was_delivered, service, energy, switched > 0.5,
-                             int(move) != HOVER, battery, c.time)
+                             move != HOVER, battery, c.time)
         if closed is not None:
             self._frame_done(closed)
         if battery <= 0.0:
             self._end_run("battery_depleted")
-        elif c.done:
+        elif c.event >= c.total_events:
             self._end_run("completed")
         elif self.stop_requested:
             self._end_run("interrupted")

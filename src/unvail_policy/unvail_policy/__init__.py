@@ -35,7 +35,11 @@ _LAZY = {
 __all__ = [
     "POLICY_NAMES", "make_policy", "MaxQueuePolicy", "RoundRobinPolicy", "PolicyError",
     "CheckpointError", "FEATURE_SETS", "FeatureSpec", "Featurizer", "feature_spec",
-    "featurize", *_LAZY,
+    "featurize",
+    # loaded lazily (torch):
+    "BcPolicy", "TrainedModel", "load_checkpoint", "save_checkpoint", "BcNetwork",
+    "NetworkConfig", "EvalResult", "TrainConfig", "TrainResult", "evaluate_samples",
+    "train_from_files",
 ]
 
 

@@ -23,6 +23,7 @@ eagerly (same numbers, about 1.5x slower).
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from collections.abc import Callable
 from typing import Any, List  # noqa: UP035 - TorchScript needs typing.List
@@ -32,13 +33,13 @@ import torch
 __all__ = ["FlatMlp", "train_chunk", "scripted_chunk"]
 
 
-def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,  # noqa: N803
+def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
                 start: int, count: int, batch: int, flat: List[torch.Tensor],  # noqa: UP006
                 grad: List[torch.Tensor], exp_avg: List[torch.Tensor],  # noqa: UP006
                 exp_avg_sq: List[torch.Tensor], step_t: List[torch.Tensor],  # noqa: UP006
-                A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: N803, UP006
-                gA: List[torch.Tensor], HT: List[torch.Tensor],  # noqa: N803, UP006
-                HTs: List[torch.Tensor], HTT: List[torch.Tensor],  # noqa: N803, UP006
+                A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
+                gA: List[torch.Tensor], HT: List[torch.Tensor],  # noqa: UP006
+                HTs: List[torch.Tensor], HTT: List[torch.Tensor],  # noqa: UP006
                 dT: List[torch.Tensor], delta: torch.Tensor,  # noqa: UP006
                 lr0: float, decay: float, it0: int, beta1: float, beta2: float,
                 eps: float) -> int:
@@ -92,7 +93,7 @@ def scripted_chunk() -> tuple[Callable[..., int], str]:
                 warnings.simplefilter("ignore", DeprecationWarning)
                 fn = torch.jit.script(train_chunk)
             _SCRIPTED.append(fn)
-        except Exception:  # noqa: BLE001 - any scripting failure: use the same code eagerly
+        except Exception:
             _SCRIPTED.append(train_chunk)
     fn = _SCRIPTED[0]
     return fn, "eager" if fn is train_chunk else "torchscript"
@@ -123,7 +124,7 @@ class FlatMlp:
         self.sizes = sizes
         self.offsets: list[int] = []
         total = 0
-        for a, b in zip(sizes[:-1], sizes[1:]):
+        for a, b in itertools.pairwise(sizes):
             self.offsets.append(total)
             total += b * (a + 1)
         self.flat = torch.zeros(total)
@@ -142,7 +143,8 @@ class FlatMlp:
 
     def _views(self, t: torch.Tensor) -> list[torch.Tensor]:
         return [t[o:o + b * (a + 1)].view(b, a + 1)
-                for o, a, b in zip(self.offsets, self.sizes[:-1], self.sizes[1:])]
+                for o, (a, b) in zip(self.offsets, itertools.pairwise(self.sizes),
+                                     strict=True)]
 
     @property
     def parameter_count(self) -> int:
@@ -151,18 +153,18 @@ class FlatMlp:
     def load_linear(self, layers: Any) -> None:
         """Copy weights from a sequence of ``nn.Linear`` (``BcNetwork.layers``)."""
         with torch.no_grad():
-            for a, layer in zip(self.A, layers):
+            for a, layer in zip(self.A, layers, strict=True):
                 a[:, :-1].copy_(layer.weight)
                 a[:, -1].copy_(layer.bias)
 
     def store_linear(self, layers: Any) -> None:
         """Copy the weights into a sequence of ``nn.Linear`` (fresh storage, not views)."""
         with torch.no_grad():
-            for a, layer in zip(self.A, layers):
+            for a, layer in zip(self.A, layers, strict=True):
                 layer.weight.copy_(a[:, :-1])
                 layer.bias.copy_(a[:, -1])
 
-    def run(self, XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,  # noqa: N803
+    def run(self, XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
             start: int, count: int, batch: int, *, lr0: float, decay: float,
             iteration: int) -> int:
         """``count`` steps of batch ``batch`` from column ``start`` (see ``train_chunk``)."""

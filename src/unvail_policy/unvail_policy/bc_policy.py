@@ -69,7 +69,7 @@ class BcPolicy:
     def logits(self, obs: Observation) -> np.ndarray:
         """The network's outputs before the softmax for one observation (internal buffer)."""
         h = self._featurizer.observation(obs)
-        for (w, b), buf in zip(self._hidden, self._bufs):
+        for (w, b), buf in zip(self._hidden, self._bufs, strict=True):
             np.dot(h, w, out=buf)
             buf += b
             np.maximum(buf, 0.0, out=buf)

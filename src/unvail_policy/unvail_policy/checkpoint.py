@@ -198,7 +198,7 @@ def load_checkpoint(path: str | Path, *, scenario: ScenarioConfig | None = None,
                               "differs): the file is corrupt or from another training")
     try:
         state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 - torch raises many types for bad files
+    except Exception as err:
         raise CheckpointError(f"checkpoint weights {w_path} cannot be read as a state dict "
                               f"(corrupt?): {err}") from err
     network = BcNetwork(net_cfg)

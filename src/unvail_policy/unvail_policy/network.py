@@ -9,6 +9,7 @@ from an explicit ``torch.Generator``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -68,7 +69,7 @@ class BcNetwork(nn.Module):
         super().__init__()
         self.config = config
         sizes = config.sizes
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Logits ``(..., output_dim)``."""

@@ -199,7 +199,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                           "the training set's; use data of the same scenario")
     split_rng = rng if rng is not None else rngs.stream(cfg.seed, 0, rngs.SPLIT)
     order = split_rng.permutation(n_all)
-    n_val = int(round(n_all * cfg.validation_fraction))
+    n_val = round(n_all * cfg.validation_fraction)
     n_val = min(n_val, n_all - 1)
     val_idx, tr_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
 

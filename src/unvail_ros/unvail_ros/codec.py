@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable, Sequence
-from functools import partial
+from functools import lru_cache, partial
 from typing import Any
 
 from .topics import Record
@@ -77,7 +77,8 @@ class RecordCodec:
         a ``{k}s`` field of one ``Struct``, bound with ``functools.partial``)."""
         return partial(struct.Struct(f"<{self._data_start}s{self.n}d").pack, self._prefix)
 
-    def unpacker(self, fields: Sequence[str] | None = None) -> Callable[[bytes], tuple[float, ...]]:
+    def unpacker(self, fields: Sequence[str] | None = None,
+                 ) -> Callable[[bytes], tuple[float, ...]]:
         """``unpack(message)``: the values of ``fields`` (all by default; a selection must be
         in record order), skipping the rest with pad bytes, in one C call. Raises
         ``struct.error`` if the message is not exactly this record's size."""
@@ -118,13 +119,13 @@ def raw_publish(publisher: Any) -> Callable[[bytes], None]:
     return publisher.handle.publish_raw
 
 
-def _time(ns: int) -> tuple[int, int]:
-    return ns // 1_000_000_000, ns % 1_000_000_000
+_CLOCK = struct.Struct("<4siI")
 
 
 def encode_clock(ns: int) -> bytes:
     """``rosgraph_msgs/msg/Clock`` at ``ns`` nanoseconds."""
-    return _HEADER + struct.pack("<iI", *_time(ns))
+    sec, nsec = divmod(ns, 1_000_000_000)
+    return _CLOCK.pack(_HEADER, sec, nsec)
 
 
 def decode_clock(data: bytes | memoryview) -> int:
@@ -132,26 +133,30 @@ def decode_clock(data: bytes | memoryview) -> int:
     return sec * 1_000_000_000 + nsec
 
 
-def _header(ns: int, frame_id: str) -> tuple[bytes, int]:
-    body = struct.pack("<iI", *_time(ns))
+@lru_cache(maxsize=32)
+def _stamped(frame_id: str, tail: str) -> tuple[struct.Struct, bytes]:
+    """``(struct, frame_id bytes)`` of a message that is a ``std_msgs/Header`` then ``tail``
+    (a ``struct`` format of float64s): the struct packs ``_HEADER, sec, nanosec, frame_id
+    bytes (CDR string and padding to 8), *tail values``. Built once per layout."""
     s, off = _string(frame_id, 8)
-    return body + s, off
+    head = s + b"\x00" * ((-off) % 8)
+    return struct.Struct(f"<4siI{len(head)}s{tail}"), head
 
 
 def encode_point_stamped(ns: int, frame_id: str, x: float, y: float, z: float) -> bytes:
     """``geometry_msgs/msg/PointStamped``."""
-    head, off = _header(ns, frame_id)
-    pad = (-off) % 8
-    return _HEADER + head + b"\x00" * pad + struct.pack("<3d", x, y, z)
+    sec, nsec = divmod(ns, 1_000_000_000)
+    layout, head = _stamped(frame_id, "3d")
+    return layout.pack(_HEADER, sec, nsec, head, x, y, z)
 
 
 def encode_pose_stamped(ns: int, frame_id: str, x: float, y: float, z: float,
                         yaw: float) -> bytes:
     """``geometry_msgs/msg/PoseStamped`` with orientation a rotation of ``yaw`` about z."""
-    head, off = _header(ns, frame_id)
-    pad = (-off) % 8
-    return (_HEADER + head + b"\x00" * pad +
-            struct.pack("<7d", x, y, z, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+    sec, nsec = divmod(ns, 1_000_000_000)
+    layout, head = _stamped(frame_id, "7d")
+    return layout.pack(_HEADER, sec, nsec, head, x, y, z, 0.0, 0.0, math.sin(yaw / 2),
+                       math.cos(yaw / 2))
 
 
 # sensor_msgs/BatteryState constants
@@ -161,23 +166,27 @@ POWER_SUPPLY_HEALTH_DEAD = 4
 POWER_SUPPLY_TECHNOLOGY_LIPO = 3
 
 
+@lru_cache(maxsize=32)
+def _battery_tail(frame_id: str, location: str) -> tuple[struct.Struct, bytes, bytes]:
+    """``(struct, frame_id bytes, strings after the status bytes)`` of a BatteryState."""
+    s, off = _string(frame_id, 8)
+    pad = (-off) % 4
+    off += pad + 28 + 4 + 8                # 7 float32, 4 status bytes, 2 empty sequences
+    loc, off = _string(location, off)
+    serial, off = _string("", off)
+    strings = loc + serial
+    head = s + b"\x00" * pad
+    return struct.Struct(f"<4siI{len(head)}s7fBBB?II{len(strings)}s"), head, strings
+
+
 def encode_battery_state(ns: int, frame_id: str, percentage: float, present: bool = True,
                          location: str = "uav") -> bytes:
     """``sensor_msgs/msg/BatteryState``: only ``percentage`` (0..1) is known; the other
     measurements are NaN, as the message's documentation asks for unknown values."""
-    head, off = _header(ns, frame_id)
+    sec, nsec = divmod(ns, 1_000_000_000)
+    layout, head, strings = _battery_tail(frame_id, location)
     nan = math.nan
-    pad = (-off) % 4
-    body = head + b"\x00" * pad + struct.pack("<7f", nan, nan, nan, nan, nan, nan, percentage)
-    off += pad + 28
     health = POWER_SUPPLY_HEALTH_GOOD if percentage > 0 else POWER_SUPPLY_HEALTH_DEAD
-    body += struct.pack("<BBB?", POWER_SUPPLY_STATUS_DISCHARGING, health,
-                        POWER_SUPPLY_TECHNOLOGY_LIPO, present)
-    off += 4
-    body += struct.pack("<II", 0, 0)      # cell_voltage[], cell_temperature[]
-    off += 8
-    s, off = _string(location, off)
-    body += s
-    s, off = _string("", off)
-    body += s
-    return _HEADER + body
+    return layout.pack(_HEADER, sec, nsec, head, nan, nan, nan, nan, nan, nan, percentage,
+                       POWER_SUPPLY_STATUS_DISCHARGING, health, POWER_SUPPLY_TECHNOLOGY_LIPO,
+                       present, 0, 0, strings)    # cell_voltage[], cell_temperature[] empty

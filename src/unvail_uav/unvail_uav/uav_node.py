@@ -17,6 +17,7 @@ from typing import Any
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
 from unvail_model import rng as rngs
 from unvail_model.errors import ConfigError
 from unvail_model.policy import Observation, Policy
@@ -84,6 +85,8 @@ class UavNode(Node):
                                                  topics.UAV_BATTERY, TELEMETRY_QOS)
         self._send_grant = [raw_publish(p) for p in self.grant_pubs]
         self._send_relay = raw_publish(self.relay_pub)
+        self._send_pose = raw_publish(self.pose_pub)
+        self._send_battery = raw_publish(self.battery_pub)
         self.create_subscription(fma, topics.X2, self.on_x2, PROTOCOL_QOS, raw=True)
         for i in range(n):
             self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
@@ -115,8 +118,8 @@ class UavNode(Node):
         period = self.telemetry_period
         if period and event_f % period == 0:
             run = int(run_f)
-            self.pose_pub.publish(uav_pose(self.scenario, run, t, action.sector))
-            self.battery_pub.publish(uav_battery(run, t, uav.battery, self._initial_battery))
+            self._send_pose(uav_pose(self.scenario, run, t, action.sector))
+            self._send_battery(uav_battery(run, t, uav.battery, self._initial_battery))
 
     def on_uplink(self, data: bytes) -> None:
         has_packet, demand = self._unpack_uplink(data)

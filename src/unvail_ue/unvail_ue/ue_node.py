@@ -15,6 +15,7 @@ from typing import Any
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
 from unvail_model import rng as rngs
 from unvail_model.errors import ConfigError
 from unvail_model.ue import UeMobility, UeModel
@@ -71,7 +72,8 @@ class UeNode(Node):
         self._unpack_tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS)).unpacker()
         self._unpack_grant = RecordCodec(topics.Record(
             topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker(topics.GRANT_FIELDS[:4])
-        self._pack_bsr = RecordCodec(topics.Record(topics.bsr_topic(i), topics.BSR_FIELDS)).packer()
+        self._pack_bsr = RecordCodec(topics.Record(
+            topics.bsr_topic(i), topics.BSR_FIELDS)).packer()
         self._pack_uplink = RecordCodec(topics.Record(
             topics.uplink_topic(i), topics.UPLINK_FIELDS)).packer()
         self.bsr_pub = self.create_publisher(fma, topics.bsr_topic(i), PROTOCOL_QOS)
@@ -80,6 +82,7 @@ class UeNode(Node):
                                               topics.ue_pose_topic(i), TELEMETRY_QOS)
         self._send_bsr = raw_publish(self.bsr_pub)
         self._send_uplink = raw_publish(self.uplink_pub)
+        self._send_pose = raw_publish(self.pose_pub)
         self.create_subscription(fma, topics.TICK, self.on_tick, PROTOCOL_QOS, raw=True)
         self.create_subscription(fma, topics.grant_topic(i), self.on_grant, PROTOCOL_QOS,
                                  raw=True)
@@ -119,7 +122,7 @@ class UeNode(Node):
         if period and event_f % period == 0:
             assert self.mobility is not None
             x, y = self.mobility.advance_to(t)
-            self.pose_pub.publish(ue_pose(int(run_f), t, x, y))
+            self._send_pose(ue_pose(int(run_f), t, x, y))
 
     def on_grant(self, data: bytes) -> None:
         run_f, frame_f, event_f, t = self._unpack_grant(data)

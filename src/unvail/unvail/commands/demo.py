@@ -1,0 +1,128 @@
+"""``unvail demo``: the whole pipeline on a small embedded default (``make demo``).
+
+Expert runs recorded as bags through the ROS graph -> data set -> training (``full``
+features, the paper's recipe) -> closed-loop evaluation in the graph -> figures and report.
+About 5 minutes on 2 cores. Without ``--out`` it writes into a fresh
+``runs/demo/<YYYYmmdd-HHMMSS>/`` (``runs/demo/latest`` points at it), so it never overwrites
+anything; with ``--out`` the folder must be empty unless ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..pipeline import DEMO, PipelineConfig, prepare_out_dir, relative_to_cwd, run_pipeline
+from ..runner import ENGINES
+from ..tables import format_table
+from .emulate import default_config
+
+__all__ = ["add_arguments", "run", "add_pipeline_arguments", "run_with", "print_headline"]
+
+
+def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> None:
+    """Options shared by ``demo`` and ``reproduce`` (defaults from ``base``)."""
+    p.add_argument("--config", type=Path, default=None,
+                   help="scenario parameter file (default: config/paper.yaml)")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"output folder (default: a fresh runs/{base.name}/<timestamp>/)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier pipeline run's outputs in --out")
+    p.add_argument("--engine", choices=ENGINES, default=None,
+                   help=f"engine that records the expert (default {base.record_engine}; "
+                        "direct writes the same bags, much faster)")
+    p.add_argument("--eval-engine", choices=ENGINES, default=None,
+                   help=f"engine of the closed-loop evaluation (default {base.eval_engine})")
+    p.add_argument("--train-runs", type=int, default=None,
+                   help=f"expert training runs (default {base.train_runs})")
+    p.add_argument("--test-runs", type=int, default=None,
+                   help=f"expert test runs, after the training runs (default {base.test_runs})")
+    p.add_argument("--frames", type=int, default=None,
+                   help=f"frames per recorded run (default {base.frames})")
+    p.add_argument("--epochs", type=int, default=None,
+                   help=f"training epochs (default {base.epochs})")
+    p.add_argument("--features", choices=("full", "paper"), nargs="+", default=None,
+                   help=f"feature sets to train (default {' '.join(base.features)})")
+    p.add_argument("--eval-runs", type=int, default=None,
+                   help=f"closed-loop runs per scenario and policy (default {base.eval_runs})")
+    p.add_argument("--eval-frames", type=int, default=None,
+                   help=f"frames per closed-loop run (default {base.eval_frames})")
+    p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
+    p.add_argument("--no-new-rates", action="store_true",
+                   help="evaluate the configured scenario only")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_pipeline_arguments(p, DEMO)
+
+
+def _pct(v: Any) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.2f} %"
+
+
+def _rel(v: Any) -> str:
+    return "n/a" if v is None else f"{100 * v:+.2f} %"
+
+
+def print_headline(result: Any) -> None:
+    """The headline numbers: accuracies, then expert vs learner per scenario, then times."""
+    for features, ev in result.evaluations.items():
+        print()
+        print(format_table(("set", "accuracy", "loss", "samples"),
+                           [[k, _pct(t["accuracy"]), f"{t['loss']:.4f}", t["samples"] or ""]
+                            for k, t in ev.training.items()],
+                           title=f"learner '{features}': accuracy (paper: test 97.52 %, "
+                                 "validation 98.47 %, training 98.71 %)"))
+        rows = []
+        for s in ev.scenarios:
+            c = s.comparison()
+            rows.append([s.label, f"{c['edt']['expert']:.1f}", f"{c['edt']['learner']:.1f}",
+                         _rel(c["edt"]["relative_difference"]),
+                         f"{c['dropped']['expert']:.1f}", f"{c['dropped']['learner']:.1f}",
+                         _rel(c["dropped"]["relative_difference"]),
+                         f"{c['energy']['expert']:.1f}", f"{c['energy']['learner']:.1f}",
+                         f"{c['longest_session_run']['expert']}/"
+                         f"{c['longest_session_run']['learner']}",
+                         _pct(s.learner.agreement_rate),
+                         _pct((s.accuracy or {}).get("accuracy"))])
+        print()
+        print(format_table(
+            ("scenario", "EDT exp", "EDT bc", "rel", "drops exp", "drops bc", "rel",
+             "energy exp", "energy bc", "session e/bc", "agreement", "accuracy"), rows,
+            title=f"learner '{features}' vs expert, closed loop, mean per frame (paper: "
+                  "longest session 160/158; accuracy on changed rates 79.44 %)"))
+    print()
+    print(format_table(("step", "seconds"),
+                       [[k, f"{v:.1f}"] for k, v in result.timings.items()],
+                       title="wall time"))
+
+
+def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
+    cfg = base.replace(record_engine=args.engine, eval_engine=args.eval_engine,
+                       train_runs=args.train_runs, test_runs=args.test_runs,
+                       frames=args.frames, epochs=args.epochs,
+                       features=tuple(args.features) if args.features else None,
+                       eval_runs=args.eval_runs, eval_frames=args.eval_frames, seed=args.seed,
+                       new_rates=False if args.no_new_rates else None)
+    config = args.config or default_config()
+    out = prepare_out_dir(args.out, default_root=Path("runs") / base.name, force=args.force)
+    print(f"unvail {base.name}: {cfg.describe()}")
+    print(f"writing into {relative_to_cwd(out)}/")
+    command = " ".join(["unvail", *[shlex.quote(a) for a in sys.argv[1:]]]) if Path(
+        sys.argv[0]).name == "unvail" else f"unvail {base.name}"
+    result = run_pipeline(cfg, out, config_file=config, progress=not args.quiet, log=print,
+                          command=command)
+    print_headline(result)
+    print(f"\nreport: {relative_to_cwd(result.report) if result.report else '-'} "
+          f"(figures and CSVs in {relative_to_cwd(out)}/eval_*/, "
+          f"everything in {relative_to_cwd(out / 'pipeline.json')})")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_with(args, DEMO)

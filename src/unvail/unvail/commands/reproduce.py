@@ -1,0 +1,24 @@
+"""``unvail reproduce``: the whole pipeline at the paper's scale (``make reproduce``).
+
+10 expert training runs x 50 frames x 1000 events and 2 test runs (other run indices, so other
+random streams), recorded through the ROS graph (``--engine direct`` writes the same bags
+much faster); 40 epochs for both feature sets; closed loop on the paper scenario and both
+new-rates scenarios. Measured wall time: see docs (about half an hour in the graph).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from ..pipeline import REPRODUCE
+from .demo import add_pipeline_arguments, run_with
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_pipeline_arguments(p, REPRODUCE)
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_with(args, REPRODUCE)

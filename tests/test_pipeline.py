@@ -1,0 +1,131 @@
+"""The whole job end to end (tiny): bags through the ROS graph -> data set -> a few training
+steps -> closed loop in the graph -> report; and the output-folder rules of demo/reproduce."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from unvail.cli import main
+from unvail.pipeline import DEMO, REPRODUCE, PipelineConfig, PipelineError, prepare_out_dir
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_configs(folder: Path, events_per_frame: int = 100) -> Path:
+    """The paper and new-rates parameter files with short frames, in ``folder``."""
+    for name in ("paper", "new_rates_1", "new_rates_2"):
+        text = (REPO / "config" / f"{name}.yaml").read_text()
+        text = text.replace("events_per_frame: 1000", f"events_per_frame: {events_per_frame}")
+        (folder / f"{name}.yaml").write_text(text)
+    return folder / "paper.yaml"
+
+
+@pytest.mark.ros
+def test_demo_end_to_end_through_the_graph(tmp_path: Path, ros_domain_id: int,
+                                           capfd: pytest.CaptureFixture[str]) -> None:
+    # GIVEN tiny scenarios (100 events per frame)
+    config = tiny_configs(tmp_path)
+    out = tmp_path / "demo"
+    # WHEN the demo runs: 2 training runs + 1 test run of 2 frames recorded through the graph,
+    # 1 epoch, closed loop (1 run of 2 frames per scenario) in the graph
+    code = main(["demo", "--config", str(config), "--out", str(out), "--train-runs", "2",
+                 "--test-runs", "1", "--frames", "2", "--epochs", "1", "--eval-frames", "2",
+                 "--quiet"])
+    # THEN it succeeds and prints the headline numbers and where the report is
+    assert code == 0
+    text = capfd.readouterr().out
+    assert "learner 'full'" in text and "EDT exp" in text and "report: " in text
+    # AND the bags, data sets, checkpoint, evaluation and report exist
+    for rel in ("data/train_bag/metadata.yaml", "data/test_bag/metadata.yaml",
+                "data/train.npz", "data/test.npz", "model_full/config.json",
+                "model_full/weights.pt", "model_full/history.csv", "eval_full/metrics.json",
+                "eval_full/frames_paper.csv", "eval_full/closed_loop_paper.png",
+                "eval_full/new_rates.png", "eval_full/training_curves.png",
+                "eval_full/confusion.png", "eval_full/report.md", "report.md",
+                "pipeline.json"):
+        assert (out / rel).exists(), rel
+    # AND the data set came from the graph's bags: 2 runs x 2 frames x 100 events
+    rec = json.loads((out / "data" / "record.json").read_text())
+    assert rec["engine"] == "graph" and rec["sets"]["train"]["samples"] == 400
+    # AND metrics.json has the keys a reader needs
+    m = json.loads((out / "eval_full" / "metrics.json").read_text())
+    assert {"training", "confusion", "scenarios", "history", "settings"} <= set(m)
+    assert m["settings"]["engine"] == "graph"
+    assert set(m["training"]) == {"train", "validation", "test"}
+    assert set(m["scenarios"]) == {"paper", "new_rates_1", "new_rates_2"}
+    for s in m["scenarios"].values():
+        assert s["paired_frames"] == 2
+        assert {"expert", "learner", "agreement", "accuracy", "comparison"} <= set(s)
+        assert s["expert"]["completed"] and s["learner"]["completed"]
+    # AND the top-level report links figures that exist
+    report = (out / "report.md").read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert links and all((out / link).exists() for link in links)
+    p = json.loads((out / "pipeline.json").read_text())
+    assert {"record", "train_full", "evaluate_full", "report", "total"} <= set(p["timings"])
+    assert "full" in p["headline"]
+
+
+def test_out_dir_rules(tmp_path: Path) -> None:
+    # GIVEN no --out: a fresh timestamped folder each time, and 'latest' points at the newest
+    a = prepare_out_dir(None, default_root=tmp_path / "runs")
+    b = prepare_out_dir(None, default_root=tmp_path / "runs")
+    assert a != b and a.parent == b.parent == tmp_path / "runs"
+    assert (tmp_path / "runs" / "latest").resolve() == b.resolve()
+    # GIVEN --out with earlier outputs and a file of the user's
+    out = tmp_path / "mine"
+    (out / "model_full").mkdir(parents=True)
+    (out / "report.md").write_text("old")
+    (out / "notes.txt").write_text("keep me")
+    # THEN it is refused without force
+    with pytest.raises(PipelineError, match="--force"):
+        prepare_out_dir(out, default_root=tmp_path, force=False)
+    # AND with force only the pipeline's outputs go
+    prepare_out_dir(out, default_root=tmp_path, force=True)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    # AND an empty or absent folder is fine
+    assert prepare_out_dir(tmp_path / "new", default_root=tmp_path) == tmp_path / "new"
+
+
+def test_pipeline_configs() -> None:
+    assert REPRODUCE.train_runs == 10 and REPRODUCE.frames == 50 and REPRODUCE.epochs == 40
+    assert REPRODUCE.features == ("full", "paper") and REPRODUCE.record_engine == "graph"
+    assert DEMO.record_engine == "graph" and DEMO.eval_engine == "graph"
+    assert "40 epochs (the paper: 40)" in DEMO.describe()
+    with pytest.raises(PipelineError, match="epochs"):
+        PipelineConfig(name="x", train_runs=1, test_runs=1, frames=1, epochs=0, eval_runs=1,
+                       eval_frames=1)
+    with pytest.raises(PipelineError, match="record_engine"):
+        DEMO.replace(record_engine="fast")
+
+
+def test_reproduce_both_feature_sets_direct(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    # GIVEN reproduce's pipeline, shrunk, in the direct engine (the same bags and metrics)
+    config = tiny_configs(tmp_path)
+    out = tmp_path / "rep"
+    code = main(["reproduce", "--config", str(config), "--out", str(out), "--engine", "direct",
+                 "--eval-engine", "direct", "--train-runs", "1", "--test-runs", "1",
+                 "--frames", "2", "--epochs", "1", "--eval-frames", "2", "--no-new-rates",
+                 "--quiet"])
+    assert code == 0
+    assert "learner 'paper'" in capsys.readouterr().out
+    # THEN both learners are trained and evaluated against the same expert runs
+    full = json.loads((out / "eval_full" / "metrics.json").read_text())
+    paper = json.loads((out / "eval_paper" / "metrics.json").read_text())
+    assert full["features"] == "full" and paper["features"] == "paper"
+    assert list(full["scenarios"]) == ["paper"]
+    assert (full["scenarios"]["paper"]["comparison"]["edt"]["expert"]
+            == paper["scenarios"]["paper"]["comparison"]["edt"]["expert"])
+    report = (out / "report.md").read_text()
+    assert "Learner with 'full' features" in report
+    assert "Learner with 'paper' features" in report
+    # AND running again into the same folder is refused without --force
+    again = ["reproduce", "--config", str(config), "--out", str(out), "--engine", "direct",
+             "--quiet"]
+    assert main(again) == 2
+    assert "--force" in capsys.readouterr().err
