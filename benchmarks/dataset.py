@@ -1,6 +1,6 @@
 """Messages per second of bag -> data set conversion, beside rosbags' own reading speed.
 
-    python benchmarks/dataset.py [--frames 20] [--runs 1] [--repeat 3] [--bag DIR]
+    python benchmarks/dataset.py [--frames 20] [--runs 1] [--repeat 3] [--bag DIR] [--no-reference]
 
 Records a bag with the direct engine (the expert; byte for byte the graph's bag) of ``runs x
 frames`` frames of the paper scenario into a temporary folder (or converts ``--bag``), then
@@ -65,6 +65,8 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=20)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--bag", type=Path, default=None, help="convert this bag instead")
+    p.add_argument("--no-reference", action="store_true",
+                   help="skip the rosbags reference (slow on a large bag)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bag = args.bag
@@ -80,6 +82,8 @@ def main() -> None:
               f"{cpu:.3f} s cpu (best of {args.repeat}): {rate:,.0f} messages/s, "
               f"{samples / wall:,.0f} samples/s; target {TARGET:,} messages/s: "
               f"{'met' if rate >= TARGET else 'NOT met'}")
+        if args.no_reference:
+            return
         raw_wall, raw_n = rosbags_raw(bag)
         print(f"reference: rosbags AnyReader raw iteration {raw_n} messages in {raw_wall:.3f} "
               f"s: {raw_n / raw_wall:,.0f} messages/s")

@@ -143,6 +143,7 @@ def test_compare_pairs_frames_and_handles_zero() -> None:
     assert c["dropped"]["relative_difference"] is None  # the expert dropped nothing
     assert c["longest_session_run"] == {"expert": 8, "learner": 6, "difference": -2,
                                         "relative_difference": -0.25}
+    assert c["edt_median"]["expert"] == 75.0 and c["edt_median"]["learner"] == 75.0
     assert set(COMPARED_METRICS) <= set(c)
     assert relative_difference(0.0, 0.0) == 0.0
     assert relative_difference(-1.0, -2.0) == 0.5
@@ -237,3 +238,23 @@ def test_checkpoint_that_does_not_fit_the_scenario(model_dir: Path) -> None:
 
     with pytest.raises(CheckpointError, match="ue_count"):
         evaluate_model(model_dir / "m", [three], engine="direct")
+
+
+@pytest.mark.ros
+def test_learner_decisions_in_graph_equal_offline_network(model_dir: Path,
+                                                          ros_domain_id: int) -> None:
+    import numpy as np
+
+    from unvail_model.samples import samples_from_records
+    from unvail_policy import BcPolicy, load_checkpoint, make_policy
+
+    # GIVEN the trained learner running in the UAV node of the ROS graph
+    sc = small(runs=1, frames=2)
+    result = run_scenario(sc, engine="graph", policy=make_policy("bc", model_path=model_dir / "m"),
+                          trace=True, isolated=True)
+    assert result.trace is not None and len(result.trace) == 2 * 200
+    # WHEN the network decides offline on the very states the node saw
+    states = samples_from_records(result.trace, sc)
+    ue, move = BcPolicy(load_checkpoint(model_dir / "m")).decide_batch(states)
+    # THEN the node's decisions are the network's, UE and move
+    assert np.array_equal(ue, states.ue) and np.array_equal(move, states.move)

@@ -52,9 +52,9 @@ def test_round_trip_is_exact(saved: Path, model: TrainedModel, states: Samples) 
 def test_config_json_describes_the_model(saved: Path) -> None:
     cfg = json.loads((saved / "config.json").read_text())
     assert cfg["network"]["hidden"] == [40, 80, 160, 80]
-    assert cfg["features"]["name"] == "full" and cfg["features"]["dim"] == 15
-    assert cfg["normalisation"] == {"queue_lengths": 200.0, "active_ue": "one-hot",
-                                    "distances": 18.0}
+    assert cfg["features"]["name"] == "full" and cfg["features"]["dim"] == 10
+    assert cfg["features"]["layout"][5] == "active_ue[0]"
+    assert set(cfg["normalisation"]) == {"queue_lengths", "active_ue"}
     assert (cfg["ue_count"], cfg["queue_limit"], cfg["sector_count"]) == (5, 200, 36)
     assert cfg["format_version"] == 1
     assert cfg["provenance"]["config"]["epochs"] == 1

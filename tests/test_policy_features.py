@@ -27,7 +27,7 @@ def _observation(s: Samples, i: int) -> Observation:
                        int(s.active_ue[i]), int(s.event[i]))
 
 
-@pytest.mark.parametrize("name, dim", [("paper", 5), ("full", 15)])
+@pytest.mark.parametrize("name, dim", [("paper", 5), ("full", 10)])
 def test_feature_shapes(samples: Samples, name: str, dim: int) -> None:
     spec = feature_spec(name, 5)
     assert spec.dim == dim == len(spec.layout)
@@ -42,14 +42,13 @@ def test_paper_features_are_raw_queue_lengths(samples: Samples) -> None:
 
 def test_full_features_layout(samples: Samples) -> None:
     x = featurize(samples, "full")
-    assert np.allclose(x[:, :5], samples.queue_lengths / 200.0)
+    assert feature_spec("full", 5).layout[4:6] == ("queue_length[4]", "active_ue[0]")
+    assert np.array_equal(x[:, :5], samples.queue_lengths.astype(np.float32))
     first = samples.active_ue < 0
-    assert first.sum() == 1 and not x[first, 5:10].any()
+    assert first.sum() == 1 and not x[first, 5:].any()
     later = ~first
-    assert np.array_equal(x[later, 5:10].argmax(1), samples.active_ue[later])
-    assert np.array_equal(x[later, 5:10].sum(1), np.ones(later.sum(), dtype=np.float32))
-    assert np.allclose(x[:, 10:], samples.distances() / 18.0)
-    assert x.min() >= 0.0 and x.max() <= 1.0
+    assert np.array_equal(x[later, 5:].argmax(1), samples.active_ue[later])
+    assert np.array_equal(x[later, 5:].sum(1), np.ones(later.sum(), dtype=np.float32))
 
 
 @pytest.mark.parametrize("name", FEATURE_SETS)
@@ -65,8 +64,9 @@ def test_observation_path_equals_vectorised(samples: Samples, name: str) -> None
 def test_feature_errors(samples: Samples) -> None:
     with pytest.raises(PolicyError, match="unknown feature set 'raw'; choose one of paper"):
         feature_spec("raw", 5)
-    with pytest.raises(PolicyError, match="needs queue_limit and sector_count"):
-        featurize(_observation(samples, 0), "full")
+    with pytest.raises(PolicyError, match="observation has 4 queue lengths"):
+        Featurizer(feature_spec("full", 5), queue_limit=200, sector_count=36).observation(
+            Observation((1, 2, 3, 4), (0, 1, 2, 3), 0, -1, 0))
     with pytest.raises(PolicyError, match="made for 4 UEs"):
         Featurizer(feature_spec("full", 4), queue_limit=200, sector_count=36).samples(samples)
 

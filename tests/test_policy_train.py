@@ -30,8 +30,9 @@ def data() -> tuple[Samples, Samples]:
     return expert_samples(PAPER, [0, 1], 2), expert_samples(PAPER, [2], 2)
 
 
-@pytest.mark.parametrize("engine", ["torchscript", "eager"])
-def test_fast_step_equals_autograd_and_torch_adam(engine: str) -> None:
+@pytest.mark.parametrize("engine, threads", [("torchscript", 1), ("torchscript", 2),
+                                             ("eager", 1), ("eager", 2)])
+def test_fast_step_equals_autograd_and_torch_adam(engine: str, threads: int) -> None:
     # GIVEN the same network in the fast loop and as an nn.Module with torch.optim.Adam
     gen = torch.Generator().manual_seed(0)
     cfg = NetworkConfig(input_dim=7, output_dim=4, hidden=(6, 9))
@@ -39,7 +40,7 @@ def test_fast_step_equals_autograd_and_torch_adam(engine: str) -> None:
     with torch.no_grad():
         for layer in net.layers:
             layer.bias.uniform_(-0.5, 0.5, generator=gen)
-    mlp = FlatMlp(cfg.sizes)
+    mlp = FlatMlp(cfg.sizes, threads=threads)
     if engine == "eager":
         mlp.chunk = train_chunk
     else:

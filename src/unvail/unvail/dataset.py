@@ -21,7 +21,7 @@ from __future__ import annotations
 import hashlib
 import struct
 import zlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -819,24 +819,3 @@ def convert_bags(bags: Sequence[str | Path], out: str | Path, *, force: bool = F
     samples = samples_from_bags(bags, scenario=scenario, progress=progress)
     save_samples(target, samples)
     return samples
-
-
-def iter_record_values(bag: str | Path, topic: str,
-                       scenario: ScenarioConfig | None = None) -> Iterator[np.ndarray]:
-    """Every chunk's ``(m, fields)`` float64 values of a protocol record topic of ``bag``
-    (a streaming reader for analyses; ``samples_from_bags`` is the data-set path)."""
-    b = _open_bag(bag, scenario)
-    record = next((r for r in topics.protocol_topics(b.scenario.ue_count)
-                   if r.topic == topic), None)
-    if record is None:
-        raise BagContentError(f"{topic} is not a protocol record topic of bag {b.path}")
-    layout = _Layout(record, len(record.fields))
-    for path, summary in zip(b.files, b.summaries, strict=True):
-        ids = summary.channel_ids(topic)
-        with open(path, "rb") as f:
-            for chunk in summary.chunks:
-                buf, offs, _ = _chunk_messages(f, chunk, ids, f"MCAP file {path}")
-                for cid in ids:
-                    o = offs.get(cid)
-                    if o is not None and o.size:
-                        yield layout.values(buf, o, f"MCAP file {path}")

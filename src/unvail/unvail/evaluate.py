@@ -179,8 +179,17 @@ def _mean(values: Sequence[float]) -> float:
     return sum(values) / len(values) if values else math.nan
 
 
+def _median(values: Sequence[float]) -> float:
+    v = sorted(values)
+    n = len(v)
+    if not n:
+        return math.nan
+    return v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
+
+
 def compare(expert: ClosedLoop, learner: ClosedLoop) -> dict[str, dict[str, Any]]:
-    """Per metric: both policies' mean over the frames both have, and their differences.
+    """Per metric: both policies' mean over the frames both have, and their differences;
+    also ``edt_median`` (the median over frames) and ``longest_session_run`` (per run).
 
     Frames are paired by ``(run, frame)``; a frame one policy did not reach (its battery ran
     out, say) is left out of both means.
@@ -194,6 +203,9 @@ def compare(expert: ClosedLoop, learner: ClosedLoop) -> dict[str, dict[str, Any]
         ml = _mean([float(getattr(lr[k], m)) for k in keys])
         out[m] = {"expert": me, "learner": ml, "difference": ml - me,
                   "relative_difference": relative_difference(ml, me) if keys else None}
+    me, ml = (_median([e[k].edt for k in keys]), _median([lr[k].edt for k in keys]))
+    out["edt_median"] = {"expert": me, "learner": ml, "difference": ml - me,
+                         "relative_difference": relative_difference(ml, me) if keys else None}
     le, ll = expert.longest_session, learner.longest_session
     out["longest_session_run"] = {"expert": le, "learner": ll, "difference": ll - le,
                                   "relative_difference": relative_difference(ll, le)}

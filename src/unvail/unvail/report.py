@@ -359,7 +359,8 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
                      f"({s['paired_frames']} paired frames). Means over frames.")
         parts.append("")
         rows = []
-        names = {"edt": "EDT", "delivered": "delivered", "dropped": "drops",
+        names = {"edt": "EDT", "edt_median": "EDT (median over frames)",
+                 "delivered": "delivered", "dropped": "drops",
                  "energy": "energy", "service_time": "service time (s)",
                  "switches": "switches", "longest_session": "longest session (frame)",
                  "moves": "moves", "longest_session_run": "longest session (run)"}
@@ -375,6 +376,10 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
                          _rel(v["relative_difference"]), paper])
         parts += [_table(("metric", "expert", "learner", "difference", "relative",
                           "paper (expert / BC)"), rows), ""]
+        if i == 0:
+            parts += ["The mean EDT per frame is dominated by the first frames: with few or "
+                      "no drops the factor (1 + drops) is about 1, so a single early drop "
+                      "halves a frame's EDT. The median over frames is less sensitive.", ""]
         acc = s.get("accuracy") or {}
         agreement = s.get("agreement")
         parts.append(f"Closed-loop agreement (the learner's UE equals the expert's on the "

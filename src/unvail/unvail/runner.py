@@ -30,8 +30,9 @@ __all__ = ["EmulationResult", "run_scenario", "ENGINES", "RunnerError"]
 
 ENGINES = ("graph", "direct")
 
-#: In the in-process graph, the UAV and UE nodes follow ``/clock`` through one shared
-#: subscription (``unvail_ros.sim_time.share_clock``) instead of one each.
+#: In the in-process graph the UAV and UE nodes (all with ``use_sim_time``) follow ``/clock``
+#: through one shared raw subscription (``unvail_ros.sim_time.share_clock``) instead of one
+#: each: one delivery per event instead of six, ~2 400 -> ~2 800 events/s (README, "Speed").
 SHARE_CLOCK = True
 
 
@@ -270,6 +271,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
+
     from unvail_bs.bs_node import BsNode
     from unvail_ros.node_main import spin_until_done
     from unvail_ros.sim_time import share_clock
@@ -301,7 +303,8 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
                for i in range(scenario.ue_count)]
         nodes += [bs, uav, *ues]
         if SHARE_CLOCK:
-            # One process: the UAV and UE clocks follow /clock through one subscription.
+            # One process: the UAV and UE clocks follow /clock through one subscription (the
+            # BS sets its own clock as it publishes /clock; a recorder keeps its own).
             share_clock([uav, *ues])
         if result.trace is not None:
             bs.trace = result.trace

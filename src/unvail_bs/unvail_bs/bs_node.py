@@ -114,7 +114,8 @@ class BsNode(Node):
                                      PROTOCOL_QOS, raw=True) for i in range(n)]
         self._relay_sub = self.create_subscription(fma, topics.RELAY, self.on_relay,
                                                    PROTOCOL_QOS, raw=True)
-        self._clock: EventClock | None = None
+        # (not `_clock`: that is rclpy Node's ROS clock, which get_clock() returns)
+        self._event_clock: EventClock | None = None
         self._metrics: RunMetrics | None = None
         self._writer: FramesWriter | None = None
         self._run = self.first_run
@@ -175,13 +176,13 @@ class BsNode(Node):
     def _start_run(self, run: int) -> None:
         s = self.scenario
         self._run = run
-        self._clock = EventClock(s, run, s.frames)
+        self._event_clock = EventClock(s, run, s.frames)
         self._metrics = RunMetrics(run, s.packet_length)
         self._publish_event()
 
     # The callbacks below run once or more per event: bound C calls, few attribute lookups.
     def _publish_event(self) -> None:
-        c = self._clock
+        c = self._event_clock
         assert c is not None
         self._got = 0
         run, event, t = c.run, c.event, c.time
@@ -206,7 +207,7 @@ class BsNode(Node):
     def on_relay(self, data: bytes) -> None:
         (run, frame_f, event_f, t, ue, move, active, before, sector, distance, delivered,
          demand, service, energy, switched, battery) = self._unpack_relay(data)
-        c, m = self._clock, self._metrics
+        c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         frame = int(frame_f)
         dropped = int(sum(self._drops))
@@ -239,7 +240,7 @@ class BsNode(Node):
             self.on_frame(row)
 
     def _end_run(self, reason: str) -> None:
-        c, m = self._clock, self._metrics
+        c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         # An interrupted run keeps its finished frames only; a partial frame is not a row.
         last = m.close_frame() if reason != "interrupted" else None

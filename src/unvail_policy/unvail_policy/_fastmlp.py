@@ -33,14 +33,65 @@ import torch
 __all__ = ["FlatMlp", "train_chunk", "scripted_chunk"]
 
 
+def forward_backward(x_t: torch.Tensor, neg_y: torch.Tensor, z_out: torch.Tensor,
+                     inv_b: float, A: List[torch.Tensor],  # noqa: UP006
+                     AwT: List[torch.Tensor], gA: List[torch.Tensor],  # noqa: UP006
+                     HT: List[torch.Tensor], HTs: List[torch.Tensor],  # noqa: UP006
+                     HTT: List[torch.Tensor], dT: List[torch.Tensor],  # noqa: UP006
+                     delta: torch.Tensor) -> int:
+    """Forward and backward pass of one batch; the gradient (summed over the batch, times
+    ``inv_b``) goes into ``gA``, the logits into ``z_out``.
+
+    ``x_t`` ``(in + 1, b)``: inputs transposed with a last row of ones. ``neg_y`` ``(b, out)``:
+    minus the one-hot labels times ``inv_b``. ``HT``/``HTs``/``HTT``/``dT``/``delta`` are
+    scratch buffers for this batch size (``_Buffers``).
+    """
+    last = len(A) - 1
+    torch.mm(A[0], x_t, out=HTs[0]).relu_()
+    for j in range(1, last):
+        torch.mm(A[j], HT[j - 1], out=HTs[j]).relu_()
+    z = torch.mm(HTT[last - 1], A[last].t(), out=z_out)
+    torch.add(neg_y, torch.softmax(z, 1), alpha=inv_b, out=delta)
+    d_top = delta.t()
+    torch.mm(d_top, HTT[last - 1], out=gA[last])
+    d = torch.ops.aten.threshold_backward(torch.mm(AwT[last], d_top, out=dT[last - 1]),
+                                          HTs[last - 1], 0.0)
+    for j in range(last - 1, 0, -1):
+        torch.mm(d, HTT[j - 1], out=gA[j])
+        d = torch.ops.aten.threshold_backward(torch.mm(AwT[j], d, out=dT[j - 1]),
+                                              HTs[j - 1], 0.0)
+    torch.mm(d, x_t.t(), out=gA[0])
+    return 0
+
+
+def adam_step(params: List[torch.Tensor], grads: List[torch.Tensor],  # noqa: UP006
+              exp_avgs: List[torch.Tensor], exp_avg_sqs: List[torch.Tensor],  # noqa: UP006
+              steps: List[torch.Tensor], lr: float, beta1: float, beta2: float,  # noqa: UP006
+              eps: float) -> int:
+    """One fused Adam update (torch's ``Adam(fused=True)`` kernel).
+
+    The one-element lists must come from the caller as they are: TorchScript drops an in-place
+    op on a list built, or taken out of a nested list, inside the function as dead code; it
+    keeps writes to lists that are arguments of the scripted function.
+    """
+    no_max: List[torch.Tensor] = []  # noqa: UP006
+    steps[0].add_(1.0)
+    torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, no_max, steps, lr=lr,
+                       beta1=beta1, beta2=beta2, weight_decay=0.0, eps=eps, amsgrad=False,
+                       maximize=False)
+    return 0
+
+
 def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
-                start: int, count: int, batch: int, flat: List[torch.Tensor],  # noqa: UP006
-                grad: List[torch.Tensor], exp_avg: List[torch.Tensor],  # noqa: UP006
-                exp_avg_sq: List[torch.Tensor], step_t: List[torch.Tensor],  # noqa: UP006
+                start: int, count: int, batch: int, split: int,
                 A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
-                gA: List[torch.Tensor], HT: List[torch.Tensor],  # noqa: UP006
-                HTs: List[torch.Tensor], HTT: List[torch.Tensor],  # noqa: UP006
-                dT: List[torch.Tensor], delta: torch.Tensor,  # noqa: UP006
+                gA: List[List[torch.Tensor]], grads: List[torch.Tensor],  # noqa: UP006
+                bufs: List[List[List[torch.Tensor]]],  # noqa: UP006
+                p0: List[torch.Tensor], g0: List[torch.Tensor],  # noqa: UP006
+                m0: List[torch.Tensor], v0: List[torch.Tensor],  # noqa: UP006
+                s0: List[torch.Tensor], p1: List[torch.Tensor],  # noqa: UP006
+                g1: List[torch.Tensor], m1: List[torch.Tensor],  # noqa: UP006
+                v1: List[torch.Tensor], s1: List[torch.Tensor],  # noqa: UP006
                 lr0: float, decay: float, it0: int, beta1: float, beta2: float,
                 eps: float) -> int:
     """``count`` optimizer steps on consecutive batches of ``batch`` columns of ``XT``.
@@ -48,36 +99,38 @@ def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
     ``XT`` ``(in + 1, n)``: inputs transposed with a last row of ones. ``negY`` ``(n, out)``:
     minus the one-hot labels divided by ``batch``. Each step writes its batch's logits (before
     the update) into ``logits[start + k * batch ...]``; the learning rate of step ``it`` is
-    ``lr0 / (1 + decay * it)`` with ``it = it0 + k``. The Adam tensors come as one-element
-    lists made by the caller: TorchScript drops an in-place op on a list built inside the
-    function as dead code, but keeps writes to its inputs.
+    ``lr0 / (1 + decay * it)`` with ``it = it0 + k``.
+
+    ``split == 0``: one thread; ``gA[0]``, ``bufs[0]`` and the Adam lists ``p0 .. s0`` cover
+    all parameters (``p1 .. s1`` are unused). ``0 < split < batch``: columns ``[0, split)`` of
+    each batch run here and the rest in a forked task (``torch.jit.fork``, on a second core),
+    each into its own gradient ``gA[i]`` (flat ``grads[i]``); the two are summed into
+    ``grads[0]``, and Adam runs on the two halves of the parameters (``p0 ..`` and ``p1 ..``)
+    at once. The two partial gradients sum to the batch gradient, so both modes compute the
+    same steps up to float rounding.
     """
-    last = len(A) - 1
-    no_max: List[torch.Tensor] = []  # noqa: UP006
     inv_b = 1.0 / batch
-    d_top = delta.t()
-    w_top = A[last].t()
+    b0 = bufs[0]
     for k in range(count):
         s = start + k * batch
-        x_t = XT[:, s:s + batch]
-        torch.mm(A[0], x_t, out=HTs[0]).relu_()
-        for j in range(1, last):
-            torch.mm(A[j], HT[j - 1], out=HTs[j]).relu_()
-        z = torch.mm(HTT[last - 1], w_top, out=logits[s:s + batch])
-        torch.add(negY[s:s + batch], torch.softmax(z, 1), alpha=inv_b, out=delta)
-        torch.mm(d_top, HTT[last - 1], out=gA[last])
-        d = torch.ops.aten.threshold_backward(torch.mm(AwT[last], d_top, out=dT[last - 1]),
-                                              HTs[last - 1], 0.0)
-        for j in range(last - 1, 0, -1):
-            torch.mm(d, HTT[j - 1], out=gA[j])
-            d = torch.ops.aten.threshold_backward(torch.mm(AwT[j], d, out=dT[j - 1]),
-                                                  HTs[j - 1], 0.0)
-        torch.mm(d, x_t.t(), out=gA[0])
-        step_t[0].add_(1.0)
+        e = s + batch
         lr = lr0 / (1.0 + decay * (it0 + k))
-        torch._fused_adam_(flat, grad, exp_avg, exp_avg_sq, no_max, step_t, lr=lr,
-                           beta1=beta1, beta2=beta2, weight_decay=0.0, eps=eps,
-                           amsgrad=False, maximize=False)
+        if split == 0:
+            forward_backward(XT[:, s:e], negY[s:e], logits[s:e], inv_b, A, AwT, gA[0],
+                             b0[0], b0[1], b0[2], b0[3], b0[4][0])
+            adam_step(p0, g0, m0, v0, s0, lr, beta1, beta2, eps)
+        else:
+            m = s + split
+            b1 = bufs[1]
+            fut = torch.jit.fork(forward_backward, XT[:, m:e], negY[m:e], logits[m:e], inv_b,
+                                 A, AwT, gA[1], b1[0], b1[1], b1[2], b1[3], b1[4][0])
+            forward_backward(XT[:, s:m], negY[s:m], logits[s:m], inv_b, A, AwT, gA[0],
+                             b0[0], b0[1], b0[2], b0[3], b0[4][0])
+            torch.jit.wait(fut)
+            grads[0].add_(grads[1])
+            fut2 = torch.jit.fork(adam_step, p1, g1, m1, v1, s1, lr, beta1, beta2, eps)
+            adam_step(p0, g0, m0, v0, s0, lr, beta1, beta2, eps)
+            torch.jit.wait(fut2)
     return count
 
 
@@ -100,45 +153,50 @@ def scripted_chunk() -> tuple[Callable[..., int], str]:
 
 
 class _Buffers:
-    """Activation and gradient scratch for one batch size."""
+    """Activation and gradient scratch for one batch size, as ``forward_backward`` takes it:
+    ``[HT, HTs, HTT, dT, [delta]]``."""
 
     def __init__(self, sizes: tuple[int, ...], batch: int) -> None:
         hidden = sizes[1:-1]
-        self.HT = [torch.ones(h + 1, batch) for h in hidden]
-        self.HTs = [t[:-1] for t in self.HT]
-        self.HTT = [t.t() for t in self.HT]
-        self.dT = [torch.empty(h, batch) for h in hidden]
-        self.delta = torch.empty(batch, sizes[-1])
+        ht = [torch.ones(h + 1, batch) for h in hidden]
+        self.lists = [ht, [t[:-1] for t in ht], [t.t() for t in ht],
+                      [torch.empty(h, batch) for h in hidden],
+                      [torch.empty(batch, sizes[-1])]]
 
 
 class FlatMlp:
     """The parameters and Adam state of an MLP in one flat tensor, and its training steps.
 
-    ``sizes`` are the layer widths, input first (at least one hidden layer).
+    ``sizes`` are the layer widths, input first (at least one hidden layer). ``threads = 2``
+    splits every batch in two halves computed at once (see ``train_chunk``); the caller sets
+    torch's intra-op threads to 1 either way.
     """
 
-    def __init__(self, sizes: tuple[int, ...], *, beta1: float = 0.9, beta2: float = 0.999,
-                 eps: float = 1e-7) -> None:
+    def __init__(self, sizes: tuple[int, ...], *, threads: int = 1, beta1: float = 0.9,
+                 beta2: float = 0.999, eps: float = 1e-7) -> None:
         if len(sizes) < 3:
             raise ValueError("FlatMlp needs at least one hidden layer")
         self.sizes = sizes
+        self.threads = threads
         self.offsets: list[int] = []
         total = 0
         for a, b in itertools.pairwise(sizes):
             self.offsets.append(total)
             total += b * (a + 1)
         self.flat = torch.zeros(total)
-        self.grad = torch.zeros(total)
+        self.grads = [torch.zeros(total), torch.zeros(total)]
         self.exp_avg = torch.zeros(total)
         self.exp_avg_sq = torch.zeros(total)
-        self.step_t = torch.zeros(())
         self.A = self._views(self.flat)
-        self.gA = self._views(self.grad)
+        self.gA = [self._views(g) for g in self.grads]
         self.AwT = [a[:, :-1].t() for a in self.A]
         self.beta1, self.beta2, self.eps = beta1, beta2, eps
-        self._buffers: dict[int, _Buffers] = {}
-        self._adam = ([self.flat], [self.grad], [self.exp_avg], [self.exp_avg_sq],
-                      [self.step_t])
+        self._buffers: dict[tuple[int, int], _Buffers] = {}
+        state = (self.flat, self.grads[0], self.exp_avg, self.exp_avg_sq)
+        half = total // 2
+        self._adam_all = [[t] for t in state] + [[torch.zeros(())]]
+        self._adam_halves = [[[t[:half]] for t in state] + [[torch.zeros(())]],
+                             [[t[half:]] for t in state] + [[torch.zeros(())]]]
         self.chunk, self.engine = scripted_chunk()
 
     def _views(self, t: torch.Tensor) -> list[torch.Tensor]:
@@ -164,19 +222,27 @@ class FlatMlp:
                 layer.weight.copy_(a[:, :-1])
                 layer.bias.copy_(a[:, -1])
 
+    def _scratch(self, batch: int, slot: int) -> list[list[torch.Tensor]]:
+        buf = self._buffers.get((batch, slot))
+        if buf is None:
+            buf = self._buffers[batch, slot] = _Buffers(self.sizes, batch)
+        return buf.lists
+
     def run(self, XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
             start: int, count: int, batch: int, *, lr0: float, decay: float,
             iteration: int) -> int:
         """``count`` steps of batch ``batch`` from column ``start`` (see ``train_chunk``)."""
-        buf = self._buffers.get(batch)
-        if buf is None:
-            buf = self._buffers[batch] = _Buffers(self.sizes, batch)
+        split = (batch + 1) // 2 if self.threads > 1 and batch > 1 else 0
+        if split:
+            bufs = [self._scratch(split, 0), self._scratch(batch - split, 1)]
+            adam = self._adam_halves[0] + self._adam_halves[1]
+        else:
+            bufs = [self._scratch(batch, 0)]
+            adam = self._adam_all + self._adam_all
         with torch.no_grad():
-            return self.chunk(XT, negY, logits, start, count, batch, self._adam[0],
-                              self._adam[1], self._adam[2], self._adam[3], self._adam[4],
-                              self.A, self.AwT,
-                              self.gA, buf.HT, buf.HTs, buf.HTT, buf.dT, buf.delta, float(lr0),
-                              float(decay), int(iteration), self.beta1, self.beta2, self.eps)
+            return self.chunk(XT, negY, logits, start, count, batch, split, self.A, self.AwT,
+                              self.gA, self.grads, bufs, *adam, float(lr0), float(decay),
+                              int(iteration), self.beta1, self.beta2, self.eps)
 
     @torch.no_grad()
     def logits(self, x: torch.Tensor, rows: int = 16_384) -> torch.Tensor:

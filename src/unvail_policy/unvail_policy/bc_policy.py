@@ -49,7 +49,12 @@ class BcPolicy:
         layers = model.network.numpy_layers()
         self._hidden = layers[:-1]
         self._w_out, self._b_out = layers[-1]
-        self._bufs = [np.empty(w.shape[1], dtype=np.float32) for w, _ in self._hidden]
+        # decide(): each layer's input with a constant 1 appended, and the bias as the weight
+        # matrix's last row, so one np.dot per layer does the affine map
+        self._ext_w = [np.ascontiguousarray(np.vstack([w, b[None, :]]), dtype=np.float32)
+                       for w, b in layers]
+        self._ext_in = [np.ones(w.shape[0], dtype=np.float32) for w in self._ext_w]
+        self._in_views = [a[:-1] for a in self._ext_in]
         self._out = np.empty(self._w_out.shape[1], dtype=np.float32)
         self._sector_count = model.sector_count
 
@@ -68,14 +73,14 @@ class BcPolicy:
 
     def logits(self, obs: Observation) -> np.ndarray:
         """The network's outputs before the softmax for one observation (internal buffer)."""
-        h = self._featurizer.observation(obs)
-        for (w, b), buf in zip(self._hidden, self._bufs, strict=True):
-            np.dot(h, w, out=buf)
-            buf += b
-            np.maximum(buf, 0.0, out=buf)
-            h = buf
-        np.dot(h, self._w_out, out=self._out)
-        self._out += self._b_out
+        ext_in, views, ext_w = self._ext_in, self._in_views, self._ext_w
+        self._featurizer.observation(obs, out=views[0])
+        last = len(ext_w) - 1
+        for j in range(last):
+            v = views[j + 1]
+            np.dot(ext_in[j], ext_w[j], out=v)
+            np.maximum(v, 0.0, out=v)
+        np.dot(ext_in[last], ext_w[last], out=self._out)
         return self._out
 
     def decide(self, obs: Observation) -> tuple[int, int]:

@@ -212,11 +212,11 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
     net_cfg = NetworkConfig(input_dim=spec.dim, output_dim=classes, hidden=cfg.hidden)
 
     previous_threads = torch.get_num_threads()
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(1)   # intra-op threads cost more than they give on these small ops
     try:
         network = glorot_init_(BcNetwork(net_cfg),
                                torch.Generator().manual_seed(_torch_seed(cfg.seed, _INIT_STREAM)))
-        mlp = FlatMlp(net_cfg.sizes)
+        mlp = FlatMlp(net_cfg.sizes, threads=cfg.threads)
         mlp.load_linear(network.layers)
         shuffle = torch.Generator().manual_seed(_torch_seed(cfg.seed, _SHUFFLE_STREAM))
         xt_ext = torch.ones(spec.dim + 1, n)

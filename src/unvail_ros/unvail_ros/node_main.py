@@ -8,6 +8,8 @@ from collections.abc import Callable
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.task import Future
+
 from unvail_model.errors import UnvailError
 
 __all__ = ["run_node", "spin_until_done"]
@@ -41,11 +43,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         executor = EventsExecutor()
         executor.add_node(node)
         done = getattr(node, "done", None)
-        if done is not None:
-            spin_until_done(executor, done)
-            code = int(getattr(node, "exit_code", 0))
-        else:
-            executor.spin()
+        # Never ``executor.spin()``: in this rclpy build it busy-waits (a third of a core per
+        # idle node) and, after SIGINT, hangs ignoring further signals. Bounded slices of
+        # spin_until_future_complete idle at no CPU and raise ExternalShutdownException on
+        # SIGINT/SIGTERM. A node without ``done`` spins until then.
+        spin_until_done(executor, done if done is not None else Future())
+        code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 130
     finally:

@@ -1,23 +1,24 @@
 """Simulated time for the nodes, at a fraction of what rclpy's own ``TimeSource`` costs.
 
 With ``use_sim_time`` rclpy's ``TimeSource`` subscribes ``/clock`` on every node and, per
-message, builds a ``rosgraph_msgs/Clock`` Python object, a ``Time`` and a ``Time`` message, and
-sets each clock through ``ROSClock.set_ros_time_override``: about 40 µs per node and event here,
-most of the lockstep graph's budget. The functions below keep every node's clock a ROS clock
-with simulated time active (``use_sim_time`` stays ``True``) and following ``/clock``, but read
-``/clock`` raw (8 bytes of CDR) and set the clock's override directly:
+message, builds a ``rosgraph_msgs/Clock``, a ``Time`` and a ``builtin_interfaces/Time`` in
+Python before it sets the node's clock: about 37 µs per node and event here (7 nodes: 260 of
+the ~480 µs an event of a bare lockstep prototype costs). The functions below keep every
+node's clock a ROS clock with simulated time active (``use_sim_time`` stays ``True``) that
+follows ``/clock``, but read ``/clock`` raw (8 bytes of CDR) and set the override directly:
 
 - ``use_raw_clock(node)``: the node's own ``TimeSource`` subscription becomes a raw one (same
-  QoS). Used by every node but the BS (a node started on its own, the way ``ros2 run`` starts
-  it, keeps its own subscription).
+  QoS, best effort as rclpy's). The UE and UAV nodes call it in their constructors, so a node
+  started on its own (as ``ros2 run`` does) follows ``/clock`` through its own subscription.
 - ``share_clock(nodes)``: nodes in one process follow ``/clock`` through one raw subscription
-  of the first node; the others' subscriptions are removed (the in-process runner).
-- ``ClockSetter``: the publisher of ``/clock`` (the BS) sets its own clock when it publishes,
-  instead of subscribing to itself.
+  of the first node, which sets every node's clock; the others' subscriptions are removed
+  (the in-process runner: one delivery per event instead of one per node).
+- ``ClockSetter``: the node that publishes ``/clock`` (the BS) sets its own clock to each time
+  it publishes, instead of subscribing to itself.
 
-``now()`` of such a node is the last ``/clock`` time, exactly as with rclpy's ``TimeSource``.
+``now()`` of such a node is the last ``/clock`` time, exactly as with rclpy's ``TimeSource``;
+if ``use_sim_time`` is switched off and on again, rclpy's own subscription takes over.
 """
-
 from __future__ import annotations
 
 import struct
@@ -44,10 +45,9 @@ def sim_time_active(node: Node) -> bool:
     return bool(node.get_clock().ros_time_is_active)
 
 
-def _clock_callback(node: Node, clocks: Sequence[Clock]) -> Callable[[bytes], None]:
-    """A raw ``/clock`` callback that sets every clock in ``clocks`` and keeps the node's
-    ``TimeSource`` informed (``attach_clock`` starts a new clock from the last time)."""
-    last = _last_time(node)
+def _clock_callback(clocks: Sequence[Clock], last: Time) -> Callable[[bytes], None]:
+    """A raw ``/clock`` callback that sets every clock in ``clocks`` and keeps ``last`` (the
+    ``TimeSource``'s last time, from which ``attach_clock`` starts a new clock) current."""
     setters = tuple(c.handle.set_ros_time_override for c in clocks)
 
     if len(setters) == 1:
@@ -68,23 +68,27 @@ def _clock_callback(node: Node, clocks: Sequence[Clock]) -> Callable[[bytes], No
     return on_clock
 
 
-def _last_time(node: Node) -> Time:
-    """The ``Time`` the node's ``TimeSource`` hands a newly attached clock, made ours to update
-    in place (one attribute store per message instead of a new ``Time``)."""
-    last = Time(nanoseconds=node._time_source._last_time_set.nanoseconds,
+def _last_time(nodes: Sequence[Node]) -> Time:
+    """A ``Time`` that becomes the nodes' ``TimeSource._last_time_set`` and that the callbacks
+    update in place (one attribute store per message instead of a new ``Time``)."""
+    last = Time(nanoseconds=nodes[0]._time_source._last_time_set.nanoseconds,
                 clock_type=_ROS_TIME)
-    node._time_source._last_time_set = last
+    for n in nodes:
+        n._time_source._last_time_set = last
     return last
 
 
-def _replace_subscription(node: Node, clocks: Sequence[Clock]) -> bool:
+def _replace_subscription(nodes: Sequence[Node]) -> bool:
+    """Replace ``nodes[0]``'s ``/clock`` subscription by a raw one that drives every node's
+    clock; ``False`` (nothing changed) if ``nodes[0]`` does not use simulated time."""
+    node = nodes[0]
     source = node._time_source
     old = source._clock_sub
     if old is None:
         return False
     qos = old.qos_profile
     node.destroy_subscription(old)
-    callback = _clock_callback(node, clocks)
+    callback = _clock_callback([n.get_clock() for n in nodes], _last_time(nodes))
     source._clock_sub = node.create_subscription(
         topics.msg_class(topics.CLOCK_TYPE), topics.CLOCK, callback, qos, raw=True)
     return True
@@ -93,7 +97,7 @@ def _replace_subscription(node: Node, clocks: Sequence[Clock]) -> bool:
 def use_raw_clock(node: Node) -> bool:
     """Make ``node``'s ``TimeSource`` read ``/clock`` raw; ``False`` if the node does not use
     simulated time (then nothing changes)."""
-    return _replace_subscription(node, [node.get_clock()])
+    return _replace_subscription([node])
 
 
 def share_clock(nodes: Sequence[Node]) -> None:
@@ -106,7 +110,7 @@ def share_clock(nodes: Sequence[Node]) -> None:
         source = n._time_source
         n.destroy_subscription(source._clock_sub)
         source._clock_sub = None
-    _replace_subscription(sim[0], [n.get_clock() for n in sim])
+    _replace_subscription(sim)
 
 
 class ClockSetter:
@@ -123,7 +127,7 @@ class ClockSetter:
             node.destroy_subscription(source._clock_sub)
             source._clock_sub = None
         self._set = node.get_clock().handle.set_ros_time_override
-        self._last = _last_time(node)
+        self._last = _last_time([node])
 
     def __call__(self, ns: int) -> None:
         if self.active:
