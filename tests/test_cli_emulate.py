@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from unvail.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -85,7 +86,7 @@ def test_interrupt_keeps_frames_and_marks_summary_incomplete(
         else:
             pytest.fail("no frame finished within 60 s")
         proc.send_signal(sig)
-        stdout, stderr = proc.communicate(timeout=30)
+        _stdout, stderr = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from unvail.runner import run_scenario
 from unvail_model import PAPER, ConfigError, ExpertPolicy, ScenarioConfig
 
@@ -67,6 +68,7 @@ def test_node_rejects_bad_parameter(ros_domain_id: int) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
+
     from unvail_ue.ue_node import UeNode
 
     context = Context()

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
 from unvail.runner import run_scenario
 from unvail_model import ExpertPolicy, scenario_from_file
 

@@ -115,9 +115,12 @@ class PipelineConfig:
                 * self.eval_frames * per_frame}
 
 
-#: ``unvail demo``: sized by measurement to finish in about 5 minutes on 2 cores.
+#: ``unvail demo``: sized by measurement: 140 s on the 2-core machine (graph recording 110 000
+#: events at ~1500 events/s with the bag recorder, 40 epochs on 80 000 samples in 37 s, closed
+#: loop 60 000 events in 25 s). Fewer training runs cost accuracy fast (test accuracy 94.7 %
+#: with 6 runs, 96.1 % with 8, 98.5 % with 10, measured with the direct engine's samples).
 DEMO = PipelineConfig(
-    name="demo", train_runs=4, test_runs=1, frames=10, epochs=40, eval_runs=1, eval_frames=10,
+    name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=1, eval_frames=10,
     features=("full",), note="demo scale")
 
 #: ``unvail reproduce``: the paper's scale (closed loop: one run of 50 frames per scenario and

@@ -115,10 +115,8 @@ class _Stop:
 def _signals(stop: _Stop) -> Iterator[None]:
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
+        with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
             old[sig] = signal.signal(sig, stop)
-        except ValueError:  # not the main thread
-            pass
     try:
         yield
     finally:
@@ -206,6 +204,27 @@ def _make_policy(policy: str | Policy, model_path: str | None) -> Policy:
     return make_policy(policy, model_path=model_path)
 
 
+class _TraceSink:
+    """Collects the direct engine's events."""
+
+    def __init__(self, trace: list[EventRecord]) -> None:
+        self.trace = trace
+
+    def __call__(self, record: EventRecord, drops: tuple[int, ...]) -> None:
+        self.trace.append(record)
+
+
+class _FanOut:
+    """Hands each event to several sinks."""
+
+    def __init__(self, sinks: list[Callable[[EventRecord, tuple[int, ...]], None]]) -> None:
+        self.sinks = sinks
+
+    def __call__(self, record: EventRecord, drops: tuple[int, ...]) -> None:
+        for s in self.sinks:
+            s(record, drops)
+
+
 def _run_direct(scenario: ScenarioConfig, result: EmulationResult, policy: str | Policy,
                 model_path: str | None, first_run: int,
                 frame_done: Callable[[FrameMetrics], None], stop: _Stop,
@@ -220,18 +239,11 @@ def _run_direct(scenario: ScenarioConfig, result: EmulationResult, policy: str |
         for run in range(first_run, first_run + scenario.runs):
             sinks: list[Callable[[EventRecord, tuple[int, ...]], None]] = []
             if result.trace is not None:
-                trace = result.trace
-                sinks.append(lambda rec, drops: trace.append(rec))
+                sinks.append(_TraceSink(result.trace))
             if bag_sink is not None:
                 bag_sink.start_run(run)
                 sinks.append(bag_sink.event)
-            sink = None
-            if len(sinks) == 1:
-                sink = sinks[0]
-            elif sinks:
-                def sink(rec: EventRecord, drops: tuple[int, ...]) -> None:
-                    for s in sinks:
-                        s(rec, drops)
+            sink = sinks[0] if len(sinks) == 1 else (_FanOut(sinks) if sinks else None)
 
             def on_frame(row: FrameMetrics) -> None:
                 if bag_sink is not None:

@@ -143,8 +143,14 @@ class BsNode(Node):
                 if self.count_publishers(name) < 1 or self.count_subscribers(name) < 1 + extra:
                     missing.append(f"{name}: not matched")
         if extra:
-            for name in (topics.CLOCK, topics.RELAY, topics.FRAME_METRICS):
-                if self.count_subscribers(name) < extra:
+            watched = [topics.CLOCK, topics.RELAY, topics.FRAME_METRICS, topics.UAV_POSE,
+                       topics.UAV_BATTERY]
+            for i in range(self.n):
+                watched += [topics.bsr_topic(i), topics.ue_pose_topic(i)]
+            for name in watched:
+                # The BS's own subscriptions count too (BSR, relay): add them.
+                own = 1 if name == topics.RELAY or name.endswith("/bsr") else 0
+                if self.count_subscribers(name) < extra + own:
                     missing.append(f"{name}: {extra} extra subscriber(s) missing")
         return missing
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 from dataclasses import fields
 from typing import Any
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
+
 from unvail_model.config import PAPER, ScenarioConfig, scenario_from_parameters
 
 __all__ = ["DESCRIPTIONS", "declare_scenario", "declare", "get"]

@@ -1,10 +1,13 @@
 """``unvail demo``: the whole pipeline on a small embedded default (``make demo``).
 
 Expert runs recorded as bags through the ROS graph -> data set -> training (``full``
-features, the paper's recipe) -> closed-loop evaluation in the graph -> figures and report.
-About 5 minutes on 2 cores. Without ``--out`` it writes into a fresh
-``runs/demo/<YYYYmmdd-HHMMSS>/`` (``runs/demo/latest`` points at it), so it never overwrites
-anything; with ``--out`` the folder must be empty unless ``--force``.
+features, the paper's recipe: 40 epochs, batch 32) -> closed-loop evaluation in the graph ->
+figures and report. Sizes: ``unvail.pipeline.DEMO`` (10 training runs and 1 test run of 10
+frames, closed loop over 10 frames per scenario); measured 140 s on 2 cores.
+
+Without ``--out`` it writes into a fresh ``runs/demo/<YYYYmmdd-HHMMSS>/`` (``runs/demo/latest``
+points at it), so it never overwrites anything; with ``--out`` the folder must be empty unless
+``--force``.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ def default_config() -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("unvail")) / "config" / "paper.yaml"
-    except Exception:  # noqa: BLE001 - fall back to the checkout path for the error message
+    except Exception:
         return DEFAULT_CONFIG
 
 

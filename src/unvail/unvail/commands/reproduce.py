@@ -3,7 +3,9 @@
 10 expert training runs x 50 frames x 1000 events and 2 test runs (other run indices, so other
 random streams), recorded through the ROS graph (``--engine direct`` writes the same bags
 much faster); 40 epochs for both feature sets; closed loop on the paper scenario and both
-new-rates scenarios. Measured wall time: see docs (about half an hour in the graph).
+new-rates scenarios, each one run of 50 frames per policy. Measured on the 2-core machine:
+15 min with ``--engine direct`` while other jobs loaded it (record 87 s, training 6 + 4.5 min,
+closed loop 3 min).
 """
 
 from __future__ import annotations
