@@ -55,6 +55,7 @@ def test_config_json_describes_the_model(saved: Path) -> None:
     assert cfg["features"]["name"] == "full" and cfg["features"]["dim"] == 10
     assert cfg["features"]["layout"][5] == "active_ue[0]"
     assert set(cfg["normalisation"]) == {"queue_lengths", "active_ue"}
+    assert cfg["normalisation"]["queue_lengths"]["offset"] == 100.0
     assert (cfg["ue_count"], cfg["queue_limit"], cfg["sector_count"]) == (5, 200, 36)
     assert cfg["format_version"] == 1
     assert cfg["provenance"]["config"]["epochs"] == 1

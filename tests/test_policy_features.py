@@ -43,7 +43,7 @@ def test_paper_features_are_raw_queue_lengths(samples: Samples) -> None:
 def test_full_features_layout(samples: Samples) -> None:
     x = featurize(samples, "full")
     assert feature_spec("full", 5).layout[4:6] == ("queue_length[4]", "active_ue[0]")
-    assert np.array_equal(x[:, :5], samples.queue_lengths.astype(np.float32))
+    assert np.array_equal(x[:, :5], samples.queue_lengths.astype(np.float32) - 100.0)
     first = samples.active_ue < 0
     assert first.sum() == 1 and not x[first, 5:].any()
     later = ~first

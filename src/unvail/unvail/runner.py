@@ -167,8 +167,9 @@ def run_scenario(scenario: ScenarioConfig, *, engine: str = "graph",
         if writer is not None:
             writer.write(row)
         if bar is not None:
+            bar.set_postfix(run=row.run, edt=f"{row.edt:.1f}", drops=row.dropped,
+                            refresh=False)
             bar.update(1)
-            bar.set_postfix(run=row.run, edt=f"{row.edt:.1f}", drops=row.dropped)
         if on_frame is not None:
             on_frame(row)
 

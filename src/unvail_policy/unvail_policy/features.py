@@ -4,18 +4,32 @@
 alone cannot tell which UE is the active one, which the expert uses, so this set cannot reach
 100 % (the paper stops at 97.5 %).
 
-``full``: the N queue lengths in packets, then the active UE one-hot (N values; all zero at a
-run's first event, when there is no active UE). These are raw observations: no hand-made
-indicator of the expert's thresholds, no derived quantity; the network learns the rule.
+``full``: the N queue lengths in packets minus half the queue limit (so 0 is a half-full
+queue; with the paper's limit of 200 the range is -100 to 100), then the active UE one-hot (N
+values; all zero at a run's first event, when there is no active UE). These are raw
+observations, centred: no hand-made indicator of the expert's thresholds, no derived quantity;
+the network learns the rule.
 
-Why not the first design (queue lengths / ``queue_limit``, the one-hot, and the circular sector
-distances UAV -> UE / ``sector_count/2``): measured with the paper recipe on the paper data set
-(runs 0-9 x 50 frames, test runs 10-11, seed 0), its test accuracy was 98.88 %; with queue
-lengths in packets it rose to 99.41 %, and without the distances to 99.52 %. In packets, one
-packet of difference (which decides the expert's argmax and its thresholds 75 and 160) is one
-unit of input rather than 1/200, which Adam's fixed step size resolves far sooner; the
-distances carry nothing about the expert's choice of UE (its move is derived from the UE
-afterwards) and only add noise.
+Why this and not the first design (queue lengths / ``queue_limit``, the one-hot, and the
+circular sector distances UAV -> UE / ``sector_count/2``), measured with the paper recipe on
+the paper data set (runs 0-9 x 50 frames, test set runs 10-11), test accuracy:
+
+=====================================================  =====================  ===========
+inputs                                                  seeds                  test acc.
+=====================================================  =====================  ===========
+q / 200, one-hot, distances / 18 (first design)         0                      98.88 %
+q (packets), one-hot, distances / 18                    0                      99.41 %
+q (packets), one-hot                                    0, 1, 2                99.52, 99.32, 99.32 %
+q - 100 (packets), one-hot (this set)                   0, 1, 2                see docs / report
+=====================================================  =====================  ===========
+
+In packets, one packet of difference (which decides the expert's argmax and its thresholds 75
+and 160) is one unit of input rather than 1/200, which Adam's bounded step resolves far
+sooner; centring puts the ReLUs' initial breakpoints (zero bias) in the middle of the queue
+range instead of at an empty queue. The distances carry nothing about the expert's choice of
+UE (its move is derived from the UE afterwards) and only add noise. Extra derived inputs (the
+queue minus the longest queue; the active UE's queue and the longest queue) did not help
+(99.46 % and 99.22 %).
 
 Both paths (vectorised for ``Samples``, one ``Observation`` at a time for the UAV node)
 produce the same float32 values; the tests check it.
@@ -69,12 +83,12 @@ def feature_spec(name: str, ue_count: int) -> FeatureSpec:
 class Featurizer:
     """Turns samples or observations into float32 network inputs.
 
-    ``queue_limit`` and ``sector_count`` are those of the scenario the learner is trained
-    for; the features do not scale by them, but a checkpoint stores them so that a learner is
-    only run on a scenario whose thresholds it can have learned.
+    ``queue_limit`` and ``sector_count`` are those of the scenario the learner is trained for
+    (``full`` centres the queue lengths on ``queue_limit / 2``); a checkpoint stores them so
+    that a learner only runs on a scenario whose thresholds it can have learned.
     """
 
-    __slots__ = ("spec", "queue_limit", "sector_count", "_buf", "_n", "_full")
+    __slots__ = ("spec", "queue_limit", "sector_count", "_buf", "_n", "_full", "_offset")
 
     def __init__(self, spec: FeatureSpec, *, queue_limit: int, sector_count: int) -> None:
         self.spec = spec
@@ -82,11 +96,13 @@ class Featurizer:
         self.sector_count = int(sector_count)
         self._n = spec.ue_count
         self._full = spec.name == "full"
+        self._offset = np.float32(self.queue_limit / 2 if self._full else 0.0)
         self._buf = np.zeros(spec.dim, dtype=np.float32)
 
     def normalisation(self) -> dict[str, Any]:
         """How each block is encoded (stored in a checkpoint's ``config.json``)."""
-        out: dict[str, Any] = {"queue_lengths": "packets (unscaled)"}
+        out: dict[str, Any] = {"queue_lengths": {"unit": "packets", "offset": float(self._offset),
+                                                 "scale": 1.0}}
         if self._full:
             out["active_ue"] = "one-hot, all zero at a run's first event"
         return out
@@ -99,6 +115,7 @@ class Featurizer:
         q = samples.queue_lengths.astype(np.float32)
         if not self._full:
             return q
+        q -= self._offset
         out = np.zeros((len(samples), self.spec.dim), dtype=np.float32)
         out[:, :self._n] = q
         rows = np.flatnonzero(samples.active_ue >= 0)
@@ -119,6 +136,7 @@ class Featurizer:
                               f"made for {n} UEs")
         buf[:n] = q
         if self._full:
+            buf[:n] -= self._offset
             buf[n:] = 0.0
             if obs.active_ue >= 0:
                 buf[n + obs.active_ue] = 1.0
@@ -130,8 +148,8 @@ def featurize(data: Samples | Observation, features: str | FeatureSpec, *,
     """Features of ``data``: ``(n, dim)`` for ``Samples``, a fresh ``(dim,)`` for one observation.
 
     ``queue_limit`` and ``sector_count`` default to the data set's (or, for an observation,
-    to the paper's 200 and 36); the feature values do not depend on them. For many
-    observations, build a ``Featurizer`` once and call ``observation``.
+    to the paper's 200 and 36). For many observations, build a ``Featurizer`` once and call
+    ``observation``.
     """
     if isinstance(data, Samples):
         spec = features if isinstance(features, FeatureSpec) else feature_spec(features,

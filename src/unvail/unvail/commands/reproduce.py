@@ -4,8 +4,8 @@
 random streams), recorded through the ROS graph (``--engine direct`` writes the same bags
 much faster); 40 epochs for both feature sets; closed loop on the paper scenario and both
 new-rates scenarios, each one run of 50 frames per policy. Measured on the 2-core machine:
-15 min with ``--engine direct`` while other jobs loaded it (record 87 s, training 6 + 4.5 min,
-closed loop 3 min).
+16 min in the graph (record 415 s, training 177 + 172 s, closed loop 116 + 62 s, report 10 s);
+with ``--engine direct`` the recording took 87 s instead.
 """
 
 from __future__ import annotations
