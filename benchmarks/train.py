@@ -31,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0, help="training seed (split, init, shuffle)")
-    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    ap.add_argument("--threads", type=int, default=2,
+                    help="torch intra-op threads for evaluation (the training loop uses one)")
     ap.add_argument("--out", type=Path, default=None,
                     help="write the checkpoint, history and metrics here")
     ap.add_argument("--data-cache", type=Path, default=None,
@@ -46,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     from unvail_policy.train import TrainConfig, train
 
     torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
     train_runs = list(range(args.train_runs))
     test_runs = list(range(args.train_runs, args.train_runs + args.test_runs))
     t = time.perf_counter()
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.frames} frames/run, built in {time.perf_counter() - t:.1f} s", flush=True)
 
     cfg = TrainConfig(features=args.features, epochs=args.epochs, batch_size=args.batch_size,
-                      seed=args.seed, threads=args.threads)
+                      seed=args.seed)
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     result = train(train_set, config=cfg, test_samples=test_set,
                    progress=not args.no_progress)

@@ -35,9 +35,9 @@ def test_feature_shapes(samples: Samples, name: str, dim: int) -> None:
     assert x.shape == (len(samples), dim) and x.dtype == np.float32
 
 
-def test_paper_features_are_raw_queue_lengths(samples: Samples) -> None:
+def test_paper_features_are_centred_queue_lengths(samples: Samples) -> None:
     x = featurize(samples, "paper")
-    assert np.array_equal(x, samples.queue_lengths.astype(np.float32))
+    assert np.array_equal(x, samples.queue_lengths.astype(np.float32) - 100.0)
 
 
 def test_full_features_layout(samples: Samples) -> None:

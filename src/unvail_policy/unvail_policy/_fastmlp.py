@@ -2,11 +2,14 @@
 
 Why not ``nn.Module`` + autograd + ``torch.optim.Adam``: the paper's recipe is about 500 000
 optimizer steps on batches of 32, where each step is microseconds of arithmetic and the cost
-is per-op overhead. Measured on the 2-core test machine (paper network, 15 inputs, batch 32):
-autograd + ``Adam(fused=True)`` 1 150 us/step, this loop in eager Python 380 us/step, this loop
-as TorchScript 250 us/step (about 200 us of it are the matrix products, at MKL's small-matrix
-speed). One intra-op thread is fastest: with two, every small op pays an OpenMP hand-off
-(800 us/step), and ``torch.compile`` was not faster (950 us/step) and takes 40 s to compile.
+is per-op overhead. Measured on the 2-core test machine (paper network, batch 32, one step):
+autograd + ``Adam(fused=True)`` about 1 150 us, this loop in eager Python about 450 us, this
+loop as TorchScript about 300 us, of which about 85 us are per-op overhead (measured with
+2-unit layers), about 45 us the fused Adam kernel and the rest MKL's small matrix products.
+One intra-op thread is fastest: with two, small ops pay OpenMP/MKL hand-offs (354 vs 302 us);
+splitting each batch over two cores with ``torch.jit.fork`` was slower still (525 vs 350 us:
+waking the other thread costs more than half a step saves), and ``torch.compile`` was not
+faster (950 us) and compiles for 40 s.
 
 Layout: all weights and biases live in one flat tensor (so Adam is a single fused kernel); layer
 ``j`` is a view ``A[j]`` of shape ``(out, in + 1)`` whose last column is the bias, which is
@@ -83,54 +86,29 @@ def adam_step(params: List[torch.Tensor], grads: List[torch.Tensor],  # noqa: UP
 
 
 def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
-                start: int, count: int, batch: int, split: int,
+                start: int, count: int, batch: int,
                 A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
-                gA: List[List[torch.Tensor]], grads: List[torch.Tensor],  # noqa: UP006
-                bufs: List[List[List[torch.Tensor]]],  # noqa: UP006
-                p0: List[torch.Tensor], g0: List[torch.Tensor],  # noqa: UP006
-                m0: List[torch.Tensor], v0: List[torch.Tensor],  # noqa: UP006
-                s0: List[torch.Tensor], p1: List[torch.Tensor],  # noqa: UP006
-                g1: List[torch.Tensor], m1: List[torch.Tensor],  # noqa: UP006
-                v1: List[torch.Tensor], s1: List[torch.Tensor],  # noqa: UP006
-                lr0: float, decay: float, it0: int, beta1: float, beta2: float,
-                eps: float) -> int:
+                gA: List[torch.Tensor], bufs: List[List[torch.Tensor]],  # noqa: UP006
+                params: List[torch.Tensor], grads: List[torch.Tensor],  # noqa: UP006
+                exp_avgs: List[torch.Tensor], exp_avg_sqs: List[torch.Tensor],  # noqa: UP006
+                steps: List[torch.Tensor], lr0: float, decay: float, it0: int,  # noqa: UP006
+                beta1: float, beta2: float, eps: float) -> int:
     """``count`` optimizer steps on consecutive batches of ``batch`` columns of ``XT``.
 
     ``XT`` ``(in + 1, n)``: inputs transposed with a last row of ones. ``negY`` ``(n, out)``:
     minus the one-hot labels divided by ``batch``. Each step writes its batch's logits (before
     the update) into ``logits[start + k * batch ...]``; the learning rate of step ``it`` is
-    ``lr0 / (1 + decay * it)`` with ``it = it0 + k``.
-
-    ``split == 0``: one thread; ``gA[0]``, ``bufs[0]`` and the Adam lists ``p0 .. s0`` cover
-    all parameters (``p1 .. s1`` are unused). ``0 < split < batch``: columns ``[0, split)`` of
-    each batch run here and the rest in a forked task (``torch.jit.fork``, on a second core),
-    each into its own gradient ``gA[i]`` (flat ``grads[i]``); the two are summed into
-    ``grads[0]``, and Adam runs on the two halves of the parameters (``p0 ..`` and ``p1 ..``)
-    at once. The two partial gradients sum to the batch gradient, so both modes compute the
-    same steps up to float rounding.
+    ``lr0 / (1 + decay * it)`` with ``it = it0 + k``. ``params .. steps`` are the one-element
+    Adam lists over the flat parameter tensor (see ``adam_step``).
     """
     inv_b = 1.0 / batch
-    b0 = bufs[0]
     for k in range(count):
         s = start + k * batch
-        e = s + batch
-        lr = lr0 / (1.0 + decay * (it0 + k))
-        if split == 0:
-            forward_backward(XT[:, s:e], negY[s:e], logits[s:e], inv_b, A, AwT, gA[0],
-                             b0[0], b0[1], b0[2], b0[3], b0[4][0])
-            adam_step(p0, g0, m0, v0, s0, lr, beta1, beta2, eps)
-        else:
-            m = s + split
-            b1 = bufs[1]
-            fut = torch.jit.fork(forward_backward, XT[:, m:e], negY[m:e], logits[m:e], inv_b,
-                                 A, AwT, gA[1], b1[0], b1[1], b1[2], b1[3], b1[4][0])
-            forward_backward(XT[:, s:m], negY[s:m], logits[s:m], inv_b, A, AwT, gA[0],
-                             b0[0], b0[1], b0[2], b0[3], b0[4][0])
-            torch.jit.wait(fut)
-            grads[0].add_(grads[1])
-            fut2 = torch.jit.fork(adam_step, p1, g1, m1, v1, s1, lr, beta1, beta2, eps)
-            adam_step(p0, g0, m0, v0, s0, lr, beta1, beta2, eps)
-            torch.jit.wait(fut2)
+        forward_backward(XT.narrow(1, s, batch), negY.narrow(0, s, batch),
+                         logits.narrow(0, s, batch), inv_b, A, AwT, gA, bufs[0], bufs[1],
+                         bufs[2], bufs[3], bufs[4][0])
+        adam_step(params, grads, exp_avgs, exp_avg_sqs, steps,
+                  lr0 / (1.0 + decay * (it0 + k)), beta1, beta2, eps)
     return count
 
 
@@ -167,36 +145,31 @@ class _Buffers:
 class FlatMlp:
     """The parameters and Adam state of an MLP in one flat tensor, and its training steps.
 
-    ``sizes`` are the layer widths, input first (at least one hidden layer). ``threads = 2``
-    splits every batch in two halves computed at once (see ``train_chunk``); the caller sets
-    torch's intra-op threads to 1 either way.
+    ``sizes`` are the layer widths, input first (at least one hidden layer). Run it with one
+    intra-op thread (``torch.set_num_threads(1)``).
     """
 
-    def __init__(self, sizes: tuple[int, ...], *, threads: int = 1, beta1: float = 0.9,
-                 beta2: float = 0.999, eps: float = 1e-7) -> None:
+    def __init__(self, sizes: tuple[int, ...], *, beta1: float = 0.9, beta2: float = 0.999,
+                 eps: float = 1e-7) -> None:
         if len(sizes) < 3:
             raise ValueError("FlatMlp needs at least one hidden layer")
         self.sizes = sizes
-        self.threads = threads
         self.offsets: list[int] = []
         total = 0
         for a, b in itertools.pairwise(sizes):
             self.offsets.append(total)
             total += b * (a + 1)
         self.flat = torch.zeros(total)
-        self.grads = [torch.zeros(total), torch.zeros(total)]
+        self.grad = torch.zeros(total)
         self.exp_avg = torch.zeros(total)
         self.exp_avg_sq = torch.zeros(total)
+        self.step = torch.zeros(())
         self.A = self._views(self.flat)
-        self.gA = [self._views(g) for g in self.grads]
+        self.gA = self._views(self.grad)
         self.AwT = [a[:, :-1].t() for a in self.A]
         self.beta1, self.beta2, self.eps = beta1, beta2, eps
-        self._buffers: dict[tuple[int, int], _Buffers] = {}
-        state = (self.flat, self.grads[0], self.exp_avg, self.exp_avg_sq)
-        half = total // 2
-        self._adam_all = [[t] for t in state] + [[torch.zeros(())]]
-        self._adam_halves = [[[t[:half]] for t in state] + [[torch.zeros(())]],
-                             [[t[half:]] for t in state] + [[torch.zeros(())]]]
+        self._buffers: dict[int, _Buffers] = {}
+        self._adam = [[self.flat], [self.grad], [self.exp_avg], [self.exp_avg_sq], [self.step]]
         self.chunk, self.engine = scripted_chunk()
 
     def _views(self, t: torch.Tensor) -> list[torch.Tensor]:
@@ -222,27 +195,17 @@ class FlatMlp:
                 layer.weight.copy_(a[:, :-1])
                 layer.bias.copy_(a[:, -1])
 
-    def _scratch(self, batch: int, slot: int) -> list[list[torch.Tensor]]:
-        buf = self._buffers.get((batch, slot))
-        if buf is None:
-            buf = self._buffers[batch, slot] = _Buffers(self.sizes, batch)
-        return buf.lists
-
     def run(self, XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
             start: int, count: int, batch: int, *, lr0: float, decay: float,
             iteration: int) -> int:
         """``count`` steps of batch ``batch`` from column ``start`` (see ``train_chunk``)."""
-        split = (batch + 1) // 2 if self.threads > 1 and batch > 1 else 0
-        if split:
-            bufs = [self._scratch(split, 0), self._scratch(batch - split, 1)]
-            adam = self._adam_halves[0] + self._adam_halves[1]
-        else:
-            bufs = [self._scratch(batch, 0)]
-            adam = self._adam_all + self._adam_all
+        buf = self._buffers.get(batch)
+        if buf is None:
+            buf = self._buffers[batch] = _Buffers(self.sizes, batch)
         with torch.no_grad():
-            return self.chunk(XT, negY, logits, start, count, batch, split, self.A, self.AwT,
-                              self.gA, self.grads, bufs, *adam, float(lr0), float(decay),
-                              int(iteration), self.beta1, self.beta2, self.eps)
+            return self.chunk(XT, negY, logits, start, count, batch, self.A, self.AwT, self.gA,
+                              buf.lists, *self._adam, float(lr0), float(decay), int(iteration),
+                              self.beta1, self.beta2, self.eps)
 
     @torch.no_grad()
     def logits(self, x: torch.Tensor, rows: int = 16_384) -> torch.Tensor:

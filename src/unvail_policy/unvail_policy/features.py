@@ -1,35 +1,39 @@
 """Network inputs: the feature sets ``paper`` and ``full`` (numpy only, no torch).
 
-``paper``: the N queue lengths as floats, in packets, exactly the paper's input. Queue lengths
-alone cannot tell which UE is the active one, which the expert uses, so this set cannot reach
-100 % (the paper stops at 97.5 %).
+Both sets give each queue length in packets minus half the queue limit (0 is a half-full
+queue; with the paper's limit of 200 the range is -100 to 100).
 
-``full``: the N queue lengths in packets minus half the queue limit (so 0 is a half-full
-queue; with the paper's limit of 200 the range is -100 to 100), then the active UE one-hot (N
-values; all zero at a run's first event, when there is no active UE). These are raw
-observations, centred: no hand-made indicator of the expert's thresholds, no derived quantity;
-the network learns the rule.
+``paper``: the N queue lengths, the paper's input. Queue lengths alone cannot tell which UE is
+the active one, which the expert uses, so this set cannot reach 100 % (the paper stops at
+97.5 %).
+
+``full``: the N queue lengths, then the active UE one-hot (N values; all zero at a run's first
+event, when there is no active UE). These are raw observations, only centred: no hand-made
+indicator of the expert's thresholds, no derived quantity; the network learns the rule.
 
 Why this and not the first design (queue lengths / ``queue_limit``, the one-hot, and the
 circular sector distances UAV -> UE / ``sector_count/2``), measured with the paper recipe on
 the paper data set (runs 0-9 x 50 frames, test set runs 10-11), test accuracy:
 
-=====================================================  =====================  ===========
-inputs                                                  seeds                  test acc.
-=====================================================  =====================  ===========
-q / 200, one-hot, distances / 18 (first design)         0                      98.88 %
-q (packets), one-hot, distances / 18                    0                      99.41 %
-q (packets), one-hot                                    0, 1, 2                99.52/99.32/99.32 %
-q - 100 (packets), one-hot (this set)                   0, 1, 2                see docs / report
-=====================================================  =====================  ===========
+==================================================  =======  =======================
+inputs                                              seeds    test accuracy
+==================================================  =======  =======================
+q / 200, one-hot, distances / 18 (first design)     0        98.88 %
+q (packets), one-hot, distances / 18                0        99.41 %
+q (packets), one-hot                                0, 1, 2  99.52, 99.32, 99.32 %
+q - 100 (packets), one-hot (this set)               0, 1, 2  99.52, 99.56, 99.63 %
+paper set: q (packets), uncentred (the paper's)     0, 1, 2  97.60, 97.65, 97.47 %
+paper set: q - 100 (packets) (this set)             0, 2     98.00, 97.94 %
+==================================================  =======  =======================
 
-In packets, one packet of difference (which decides the expert's argmax and its thresholds 75
-and 160) is one unit of input rather than 1/200, which Adam's bounded step resolves far
-sooner; centring puts the ReLUs' initial breakpoints (zero bias) in the middle of the queue
-range instead of at an empty queue. The distances carry nothing about the expert's choice of
-UE (its move is derived from the UE afterwards) and only add noise. Extra derived inputs (the
-queue minus the longest queue; the active UE's queue and the longest queue) did not help
-(99.46 % and 99.22 %).
+(The first two rows are single runs; rows 3-4 of the full set without centring, seed 1: extra
+derived inputs, the queue minus the longest queue or the active UE's queue and the longest
+queue, did not help: 99.46 % (seed 0) and 99.22 % (seed 1).) In packets, one packet of
+difference (which decides the expert's argmax and its thresholds 75 and 160) is one unit of
+input rather than 1/200, which Adam's bounded step resolves far sooner; centring puts the
+ReLUs' initial breakpoints (zero bias) in the middle of the queue range instead of at an
+empty queue, which helps both sets. The distances carry nothing about the expert's choice of
+UE (its move is derived from the UE afterwards) and only add noise.
 
 Both paths (vectorised for ``Samples``, one ``Observation`` at a time for the UAV node)
 produce the same float32 values; the tests check it.
@@ -84,8 +88,8 @@ class Featurizer:
     """Turns samples or observations into float32 network inputs.
 
     ``queue_limit`` and ``sector_count`` are those of the scenario the learner is trained for
-    (``full`` centres the queue lengths on ``queue_limit / 2``); a checkpoint stores them so
-    that a learner only runs on a scenario whose thresholds it can have learned.
+    (queue lengths are centred on ``queue_limit / 2``); a checkpoint stores them so that a
+    learner only runs on a scenario whose thresholds it can have learned.
     """
 
     __slots__ = ("spec", "queue_limit", "sector_count", "_buf", "_n", "_full", "_offset")
@@ -96,7 +100,7 @@ class Featurizer:
         self.sector_count = int(sector_count)
         self._n = spec.ue_count
         self._full = spec.name == "full"
-        self._offset = np.float32(self.queue_limit / 2 if self._full else 0.0)
+        self._offset = np.float32(self.queue_limit / 2)
         self._buf = np.zeros(spec.dim, dtype=np.float32)
 
     def normalisation(self) -> dict[str, Any]:
@@ -112,10 +116,9 @@ class Featurizer:
         if samples.ue_count != self._n:
             raise PolicyError(f"feature set {self.spec.name!r} was made for {self._n} UEs; the "
                               f"data set has {samples.ue_count}")
-        q = samples.queue_lengths.astype(np.float32)
+        q = samples.queue_lengths.astype(np.float32) - self._offset
         if not self._full:
             return q
-        q -= self._offset
         out = np.zeros((len(samples), self.spec.dim), dtype=np.float32)
         out[:, :self._n] = q
         rows = np.flatnonzero(samples.active_ue >= 0)
@@ -135,8 +138,8 @@ class Featurizer:
             raise PolicyError(f"observation has {len(q)} queue lengths; the feature set was "
                               f"made for {n} UEs")
         buf[:n] = q
+        buf[:n] -= self._offset
         if self._full:
-            buf[:n] -= self._offset
             buf[n:] = 0.0
             if obs.active_ue >= 0:
                 buf[n + obs.active_ue] = 1.0

@@ -21,7 +21,9 @@ Details settled here:
   global seeding here; ``train_from_files`` (an entry point) also calls
   ``torch.manual_seed(seed)``.
 - Speed: the loop is ``_fastmlp`` (one flat parameter tensor, hand-written backward, fused
-  Adam, TorchScript), on one intra-op thread (``threads``), which measured fastest.
+  Adam, TorchScript) on one intra-op thread, which measured fastest for batches of 32 (see
+  that module); validation and evaluation use the caller's thread count (an entry point may
+  set ``torch.set_num_threads(2)``).
 """
 
 from __future__ import annotations
@@ -75,7 +77,6 @@ class TrainConfig:
     validation_fraction: float = 0.2
     hidden: tuple[int, ...] = PAPER_HIDDEN
     seed: int = 0
-    threads: int = 1
     chunk_steps: int = 250              # steps per call into the compiled loop
 
     def __post_init__(self) -> None:
@@ -95,7 +96,6 @@ class TrainConfig:
         need(self.decay is None or (math.isfinite(self.decay) and self.decay >= 0), "decay",
              "a number >= 0, or None for learning_rate / epochs")
         need(0.0 <= self.validation_fraction < 1.0, "validation_fraction", "0 <= f < 1")
-        need(isinstance(self.threads, int) and self.threads >= 1, "threads", "an integer >= 1")
         need(isinstance(self.chunk_steps, int) and self.chunk_steps >= 1, "chunk_steps",
              "an integer >= 1")
         NetworkConfig(input_dim=1, output_dim=1, hidden=self.hidden)
@@ -211,12 +211,11 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
     n, classes = int(x_tr.shape[0]), spec.ue_count
     net_cfg = NetworkConfig(input_dim=spec.dim, output_dim=classes, hidden=cfg.hidden)
 
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(1)   # intra-op threads cost more than they give on these small ops
+    threads = torch.get_num_threads()
     try:
         network = glorot_init_(BcNetwork(net_cfg),
                                torch.Generator().manual_seed(_torch_seed(cfg.seed, _INIT_STREAM)))
-        mlp = FlatMlp(net_cfg.sizes, threads=cfg.threads)
+        mlp = FlatMlp(net_cfg.sizes)
         mlp.load_linear(network.layers)
         shuffle = torch.Generator().manual_seed(_torch_seed(cfg.seed, _SHUFFLE_STREAM))
         xt_ext = torch.ones(spec.dim + 1, n)
@@ -239,6 +238,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
             if rem:
                 neg[full_steps * b:] *= b / rem
             loss_sum, correct, seen = 0.0, 0, 0
+            torch.set_num_threads(1)   # OpenMP hand-offs cost more than they give at batch 32
             bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch}/{cfg.epochs}", unit="step",
                        disable=not progress, leave=True, mininterval=0.5)
             step = 0
@@ -262,6 +262,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                 bar.update(count)
                 bar.set_postfix(loss=f"{loss_sum / seen:.4f}", acc=f"{correct / seen:.4f}",
                                 refresh=False)
+            torch.set_num_threads(threads)
             val = _metrics(mlp.logits(x_val), y_val, classes) if n_val else None
             row = {"epoch": epoch, "loss": loss_sum / seen, "accuracy": correct / seen,
                    "val_loss": val.loss if val else float("nan"),
@@ -277,6 +278,9 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         mlp.store_linear(network.layers)
         network.eval()
         prov = {"trainer": "unvail_policy.train", "config": cfg.to_dict(),
+                "validation_split": ("rng argument" if rng is not None else
+                                     f"unvail_model.rng.stream({cfg.seed}, 0, SPLIT)")
+                + f".permutation({n_all}): the first {n_val} for validation",
                 "engine": mlp.engine, "steps": iteration, "seconds": seconds,
                 "samples": {"train": n, "validation": n_val,
                             "test": len(test_samples) if test_samples is not None else 0},
@@ -294,7 +298,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         if test_samples is not None:
             metrics["test"] = evaluate_samples(model, test_samples)
     finally:
-        torch.set_num_threads(previous_threads)
+        torch.set_num_threads(threads)
     return TrainResult(model=model, config=cfg, history=history, metrics=metrics,
                        seconds=seconds, steps=iteration, engine=mlp.engine)
 
@@ -324,19 +328,22 @@ def _load_all(paths: Sequence[str | Path]) -> Samples:
 def train_from_files(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path], *,
                      features: str, out_dir: str | Path, epochs: int = 40,
                      batch_size: int = 32, seed: int = 0, progress: bool = True,
-                     threads: int = 1, hidden: Sequence[int] = PAPER_HIDDEN) -> TrainResult:
+                     threads: int = 2, hidden: Sequence[int] = PAPER_HIDDEN) -> TrainResult:
     """Train on the data sets ``train_paths``, test on ``test_paths``, write a checkpoint.
 
     ``out_dir`` receives ``weights.pt``, ``config.json``, ``history.json``, ``history.csv`` and
-    ``metrics.json`` (train / validation / test accuracy, loss and confusion matrix).
+    ``metrics.json`` (train / validation / test accuracy, loss and confusion matrix). As an
+    entry point it seeds torch (``torch.manual_seed(seed)``) and sets ``threads`` intra-op
+    threads for loading and evaluation; the training loop itself runs on one.
     """
     if not train_paths:
         raise PolicyError("train_from_files needs at least one training data set")
     torch.manual_seed(seed)
+    torch.set_num_threads(threads)
     train_set = _load_all(train_paths)
     test_set = _load_all(test_paths) if test_paths else None
     cfg = TrainConfig(features=features, epochs=epochs, batch_size=batch_size, seed=seed,
-                      threads=threads, hidden=tuple(hidden))
+                      hidden=tuple(hidden))
     result = train(train_set, config=cfg, test_samples=test_set, progress=progress,
                    provenance={"train_files": [str(p) for p in train_paths],
                                "test_files": [str(p) for p in test_paths]})
