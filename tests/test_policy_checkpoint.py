@@ -120,6 +120,14 @@ def test_scale_and_feature_mismatch(saved: Path) -> None:
         load_checkpoint(saved)
 
 
+def test_other_feature_encoding(saved: Path) -> None:
+    cfg = json.loads((saved / "config.json").read_text())
+    cfg["normalisation"]["queue_lengths"]["offset"] = 0.0    # e.g. from an older version
+    (saved / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="feature normalisation"):
+        load_checkpoint(saved)
+
+
 def test_weights_of_another_network(saved: Path) -> None:
     cfg = json.loads((saved / "config.json").read_text())
     cfg["network"]["hidden"] = [40, 80]

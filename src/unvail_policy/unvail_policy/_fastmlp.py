@@ -123,6 +123,9 @@ def scripted_chunk() -> tuple[Callable[..., int], str]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)
                 fn = torch.jit.script(train_chunk)
+            # guard against the dead-code pitfall above: the Adam update must survive
+            if "_fused_adam_" not in str(fn.inlined_graph):
+                raise RuntimeError("TorchScript dropped the Adam update")
             _SCRIPTED.append(fn)
         except Exception:
             _SCRIPTED.append(train_chunk)

@@ -56,6 +56,7 @@ class BcPolicy:
         self._ext_in = [np.ones(w.shape[0], dtype=np.float32) for w in self._ext_w]
         self._in_views = [a[:-1] for a in self._ext_in]
         self._out = np.empty(self._w_out.shape[1], dtype=np.float32)
+        self._zero = np.float32(0.0)   # a float32 scalar spares np.maximum a conversion
         self._sector_count = model.sector_count
 
     @classmethod
@@ -73,13 +74,13 @@ class BcPolicy:
 
     def logits(self, obs: Observation) -> np.ndarray:
         """The network's outputs before the softmax for one observation (internal buffer)."""
-        ext_in, views, ext_w = self._ext_in, self._in_views, self._ext_w
+        ext_in, views, ext_w, zero = self._ext_in, self._in_views, self._ext_w, self._zero
         self._featurizer.observation(obs, out=views[0])
         last = len(ext_w) - 1
         for j in range(last):
             v = views[j + 1]
             np.dot(ext_in[j], ext_w[j], out=v)
-            np.maximum(v, 0.0, out=v)
+            np.maximum(v, zero, out=v)
         np.dot(ext_in[last], ext_w[last], out=self._out)
         return self._out
 

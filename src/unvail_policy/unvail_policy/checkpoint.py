@@ -201,6 +201,12 @@ def load_checkpoint(path: str | Path, *, scenario: ScenarioConfig | None = None,
     except Exception as err:
         raise CheckpointError(f"checkpoint weights {w_path} cannot be read as a state dict "
                               f"(corrupt?): {err}") from err
+    encoding = Featurizer(spec, queue_limit=queue_limit,
+                          sector_count=sector_count).normalisation()
+    if cfg.get("normalisation") != encoding:
+        raise CheckpointError(f"{cfg_path}: the checkpoint's feature normalisation "
+                              f"{cfg.get('normalisation')!r} differs from this version's "
+                              f"{encoding!r}; retrain the model")
     network = BcNetwork(net_cfg)
     try:
         network.load_state_dict(state, strict=True)

@@ -23,12 +23,12 @@ q (packets), one-hot, distances / 18                0        99.41 %
 q (packets), one-hot                                0, 1, 2  99.52, 99.32, 99.32 %
 q - 100 (packets), one-hot (this set)               0, 1, 2  99.52, 99.56, 99.63 %
 paper set: q (packets), uncentred (the paper's)     0, 1, 2  97.60, 97.65, 97.47 %
-paper set: q - 100 (packets) (this set)             0, 2     98.00, 97.94 %
+paper set: q - 100 (packets) (this set)             0, 1, 2  98.00, 98.04, 97.94 %
 ==================================================  =======  =======================
 
-(The first two rows are single runs; rows 3-4 of the full set without centring, seed 1: extra
-derived inputs, the queue minus the longest queue or the active UE's queue and the longest
-queue, did not help: 99.46 % (seed 0) and 99.22 % (seed 1).) In packets, one packet of
+Derived inputs added to uncentred queue lengths and the one-hot did not help: the queue minus
+the longest queue 99.46 % (seed 0); the active UE's queue and the longest queue 99.22 %
+(seed 1). The seed sets the split, the initial weights and the shuffles. In packets, one packet of
 difference (which decides the expert's argmax and its thresholds 75 and 160) is one unit of
 input rather than 1/200, which Adam's bounded step resolves far sooner; centring puts the
 ReLUs' initial breakpoints (zero bias) in the middle of the queue range instead of at an
@@ -137,12 +137,14 @@ class Featurizer:
         if len(q) != n:
             raise PolicyError(f"observation has {len(q)} queue lengths; the feature set was "
                               f"made for {n} UEs")
-        buf[:n] = q
-        buf[:n] -= self._offset
+        # a Python list and one copy into the buffer: cheaper than several numpy calls
+        offset = self.queue_limit / 2
+        values = [x - offset for x in q]
         if self._full:
-            buf[n:] = 0.0
+            values += [0.0] * n
             if obs.active_ue >= 0:
-                buf[n + obs.active_ue] = 1.0
+                values[n + obs.active_ue] = 1.0
+        buf[:] = values
         return buf
 
 

@@ -23,7 +23,8 @@ Details settled here:
 - Speed: the loop is ``_fastmlp`` (one flat parameter tensor, hand-written backward, fused
   Adam, TorchScript) on one intra-op thread, which measured fastest for batches of 32 (see
   that module); validation and evaluation use the caller's thread count (an entry point may
-  set ``torch.set_num_threads(2)``).
+  set ``torch.set_num_threads(2)``). Denormal floats are flushed to zero while training (about
+  5 % faster; values below 1e-38 do not matter here) and the default restored afterwards.
 """
 
 from __future__ import annotations
@@ -212,6 +213,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
     net_cfg = NetworkConfig(input_dim=spec.dim, output_dim=classes, hidden=cfg.hidden)
 
     threads = torch.get_num_threads()
+    torch.set_flush_denormal(True)   # denormal Adam moments slow the loop by about 5 %
     try:
         network = glorot_init_(BcNetwork(net_cfg),
                                torch.Generator().manual_seed(_torch_seed(cfg.seed, _INIT_STREAM)))
@@ -299,6 +301,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
             metrics["test"] = evaluate_samples(model, test_samples)
     finally:
         torch.set_num_threads(threads)
+        torch.set_flush_denormal(False)   # torch's default
     return TrainResult(model=model, config=cfg, history=history, metrics=metrics,
                        seconds=seconds, steps=iteration, engine=mlp.engine)
 
