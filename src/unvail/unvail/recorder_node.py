@@ -21,8 +21,6 @@ Ctrl-C or SIGTERM closes the bag (index and ``metadata.yaml`` written).
 
 from __future__ import annotations
 
-import signal
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -252,48 +250,11 @@ class BagRecorderNode(Node):
 
 def run_recorder(args: list[str] | None = None) -> int:
     """Record until SIGINT or SIGTERM, then close the bag; returns the exit code (130 after a
-    signal, 2 for a configuration error).
+    signal, 2 for a configuration error). ``run_node`` keeps the context valid until the
+    node's ``close()``, so messages already received are drained into the bag."""
+    from unvail_ros.node_main import run_node
 
-    ``unvail_ros.node_main.run_node`` is not used: in rclpy 7.1.6 an ``EventsExecutor`` spinning
-    without a timeout ignores SIGINT/SIGTERM (measured: the process has to be killed, which
-    leaves no index and no metadata.yaml). Here rclpy installs no signal handler, Python's
-    handlers set a flag, and the executor spins in 0.25 s slices; the context is still valid
-    at the end, so messages already received are drained into the bag before it closes.
-    """
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.task import Future
-
-    from unvail_model.errors import UnvailError
-
-    stop: list[int] = []
-
-    def on_signal(signum: int, frame: object) -> None:
-        stop.append(signum)
-
-    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node: BagRecorderNode | None = None
-    try:
-        try:
-            node = BagRecorderNode()
-        except UnvailError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-        executor = EventsExecutor()
-        executor.add_node(node)
-        never = Future()
-        while not stop:
-            executor.spin_until_future_complete(never, timeout_sec=0.25)
-        executor.shutdown()
-        return 130
-    finally:
-        if node is not None:
-            node.destroy_node()  # drains and closes the bag
-        rclpy.try_shutdown()
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+    return run_node(BagRecorderNode, args)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -27,11 +27,23 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Run one node until it finishes, Ctrl-C or SIGTERM; returns the exit code.
 
     A configuration error is printed as one line naming the parameter and what is allowed, and
-    the process exits with code 2 (nothing else is started).
+    the process exits with code 2 (nothing else is started). SIGINT/SIGTERM set a flag checked
+    between 0.25 s spin slices (rclpy installs no handler), so the context is still valid when
+    the node's ``close()`` runs: it can still drain and publish (the recorder closes its bag).
+    Never ``executor.spin()``: in rclpy 7.1.6 it busy-waits and ignores SIGINT/SIGTERM.
     """
-    from rclpy.experimental import EventsExecutor
+    import signal
 
-    rclpy.init(args=args)
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: Node | None = None
     code = 0
     try:
@@ -43,12 +55,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         executor = EventsExecutor()
         executor.add_node(node)
         done = getattr(node, "done", None)
-        # Never ``executor.spin()``: in this rclpy build it busy-waits (a third of a core per
-        # idle node) and, after SIGINT, hangs ignoring further signals. Bounded slices of
-        # spin_until_future_complete idle at no CPU and raise ExternalShutdownException on
-        # SIGINT/SIGTERM. A node without ``done`` spins until then.
-        spin_until_done(executor, done if done is not None else Future())
-        code = int(getattr(node, "exit_code", 0))
+        future = done if done is not None else Future()
+        while not stop and not future.done():
+            executor.spin_until_future_complete(future, timeout_sec=0.25)
+        code = 130 if stop else int(getattr(node, "exit_code", 0))
+        executor.shutdown()
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 130
     finally:
@@ -58,4 +69,6 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     return code
