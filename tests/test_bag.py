@@ -66,9 +66,9 @@ def test_graph_and_direct_bags_are_byte_identical(tmp_path: Path, ros_domain_id:
     # AND the recorder lost nothing: the counts are what the run implies
     events, n = direct.events, cfg.ue_count
     assert events == 2 * 2 * 100
-    for t in (topics.CLOCK, topics.TICK, topics.X2, topics.RELAY,
-              *(topics.bsr_topic(i) for i in range(n))):
+    for t in (topics.CLOCK, topics.X2, topics.RELAY):
         assert len(g[t]) == events, t
+    check_polls(g, cfg, period)
     assert sum(len(g.get(topics.grant_topic(i), [])) for i in range(n)) == events
     for i in range(n):
         assert len(g.get(topics.grant_topic(i), [])) == len(g.get(topics.uplink_topic(i), []))
@@ -83,6 +83,43 @@ def test_graph_and_direct_bags_are_byte_identical(tmp_path: Path, ros_domain_id:
         v = codec.decode(data)
         assert ns == ros_time_ns(rec.run, rec.time)
         assert tuple(int(x) for x in v[5:5 + n]) == rec.queue_lengths
+
+
+def check_polls(seqs: Sequences, cfg: ScenarioConfig, period: int) -> None:
+    """The BS polled each UE exactly when its buffer could have changed by itself, and every
+    poll has its BSR: a frame's first event, every ``period`` events, and the events whose time
+    is past the ``next_arrival`` of the UE's previous BSR. Between polls, the X2 queue length of
+    a UE is its last BSR's minus the packets relayed from it since."""
+    n, epf = cfg.ue_count, cfg.events_per_frame
+    x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n)))
+    relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS))
+    poll = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS))
+    bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS))
+    events = [x2.decode(d) for _, d in seqs[topics.X2]]
+    relays = [relay.decode(d) for _, d in seqs[topics.RELAY]]
+    for i in range(n):
+        polls = [poll.decode(d) for _, d in seqs.get(topics.poll_topic(i), [])]
+        reports = {(int(v[0]), int(v[2])): v for v in
+                   (bsr.decode(d) for _, d in seqs.get(topics.bsr_topic(i), []))}
+        assert [(int(v[0]), int(v[2])) for v in polls] == list(reports)
+        polled = set(reports)
+        last: tuple[float, ...] | None = None
+        expected_queue = 0.0
+        for v, r in zip(events, relays, strict=True):
+            run, event, t = int(v[0]), int(v[2]), v[3]
+            if last is not None and int(last[0]) != run:
+                last = None
+            due = (event % epf == 0 or (period > 0 and event % period == 0) or
+                   last is None or last[9] < t)
+            assert ((run, event) in polled) == due, (i, run, event)
+            if due:
+                last = reports[(run, event)]
+                expected_queue = last[5]
+                assert last[4] == i and last[3] == t
+            assert v[5 + i] == expected_queue, (i, run, event)
+            if r[4] == i and r[10] == 1.0:
+                expected_queue -= 1.0
+    assert sum(len(seqs.get(topics.poll_topic(i), [])) for i in range(n)) < n * len(events)
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +174,9 @@ def test_mcap_ros2_decoder_reads_with_definitions_from_the_bag(paper_bag: Path) 
                 assert msg.pose.position.z == PAPER.orbit_altitude
                 assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == \
                     message.log_time
-    assert counts[topics.TICK] == 400 and counts[topics.FRAME_METRICS] == 4
+    assert counts[topics.X2] == 400 and counts[topics.FRAME_METRICS] == 4
+    for i in range(PAPER.ue_count):
+        assert 40 <= counts[topics.poll_topic(i)] == counts[topics.bsr_topic(i)] < 400
 
 
 def test_metadata_yaml_has_what_jazzy_ros2_bag_info_reads(paper_bag: Path) -> None:
@@ -270,8 +309,8 @@ def test_bag_closes_on_error_and_keeps_messages(tmp_path: Path) -> None:
         run_direct(cfg, ExpertPolicy(), 0, cfg.frames, sink=sink, on_frame=writer.frame)
     # THEN the bag is closed and holds every event written before the error
     with AnyReader([bag]) as reader:
-        ticks = sum(1 for c, _, _ in reader.messages() if c.topic == topics.TICK)
-    assert ticks == 150
+        clocks = sum(1 for c, _, _ in reader.messages() if c.topic == topics.CLOCK)
+    assert clocks == 150
 
 
 def _wait_for_first_frame(proc: subprocess.Popen[bytes], frames_csv: Path) -> None:
@@ -316,8 +355,9 @@ def test_interrupted_run_leaves_a_bag_that_opens(tmp_path: Path, engine: str,
         for conn, _, _ in reader.messages():
             counts[conn.topic] += 1
     assert 0 < events < 2 * int(frames) * 1000
-    for t in (topics.CLOCK, topics.TICK, topics.X2, topics.RELAY, topics.bsr_topic(0)):
+    for t in (topics.CLOCK, topics.X2, topics.RELAY):
         assert counts[t] == events, t
+    assert 0 < counts[topics.poll_topic(0)] == counts[topics.bsr_topic(0)] < events
     assert counts[topics.FRAME_METRICS] == len((out / "frames.csv").read_text().splitlines()) - 1
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["message_count"] == sum(counts.values())

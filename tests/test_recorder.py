@@ -205,7 +205,7 @@ def test_recorder_process_records_the_graph_and_closes_on_signal(
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     lines = _Lines(proc)
     try:
-        lines.wait_for(r"recording 27 topics")
+        lines.wait_for(r"recording 31 topics")
         # WHEN the graph runs in this process (the BS waits for the recorder to match)
         context = Context()
         rclpy.init(context=context)

@@ -119,6 +119,30 @@ def test_clock_setter_sets_the_publishers_own_clock(context: object) -> None:
     node.destroy_node()
 
 
+def test_clock_setter_drives_other_nodes_in_process(context: object) -> None:
+    # GIVEN the BS's clock setter driving two simulated-time nodes and one wall-clock node
+    bs, ue, uav = (_node(context, n) for n in ("bs", "ue", "uav"))
+    wall = _node(context, "wall", sim=False)
+    setter = ClockSetter(bs)
+    setter.drive([ue, uav, wall])
+    # THEN no node subscribes /clock any more, and the simulated ones keep simulated time
+    assert [_clock_subscriptions(n) for n in (bs, ue, uav, wall)] == [0, 0, 0, 0]
+    assert all(sim_time_active(n) for n in (bs, ue, uav)) and not sim_time_active(wall)
+    # AND every simulated clock shows each time as it is set; the wall clock does not
+    for ns in (11, 1_000_000_005_000_000_000):
+        setter(ns)
+        assert [n.get_clock().now().nanoseconds for n in (bs, ue, uav)] == [ns] * 3
+    assert wall.get_clock().now().nanoseconds != 11
+    # AND a clock attached later to a driven node starts from the last time
+    from rclpy.clock import ROSClock
+
+    late = ROSClock()
+    uav._time_source.attach_clock(late)
+    assert late.now().nanoseconds == 1_000_000_005_000_000_000
+    for n in (bs, ue, uav, wall):
+        n.destroy_node()
+
+
 def test_graph_nodes_keep_use_sim_time(ros_domain_id: int) -> None:
     # GIVEN the nodes as the in-process runner builds them
     import rclpy

@@ -33,7 +33,7 @@ from unvail_model.clock import ros_time_ns
 from unvail_model.config import ScenarioConfig, scenario_from_parameters
 from unvail_model.errors import UnvailError
 from unvail_model.metrics import EventRecord, FrameMetrics
-from unvail_model.ue import UeMobility
+from unvail_model.ue import UeMobility, UeModel
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec, decode_clock, encode_clock
 from unvail_ros.telemetry import is_telemetry_event, uav_battery, uav_pose, ue_pose
@@ -333,7 +333,9 @@ class DirectBagWriter:
     ``frame(row)`` for each finished frame, ``end_run(result)`` after the run and ``close()``.
     Per topic, the messages are those the nodes publish, in their order, byte for byte (a test
     compares with the graph): telemetry is reproduced from the same random streams
-    (``UeMobility`` on ``MOBILITY + i``, the initial battery on ``BATTERY``).
+    (``UeMobility`` on ``MOBILITY + i``, the initial battery on ``BATTERY``), and so are the
+    UEs' arrival times (``UeModel`` on ``TRAFFIC + i``), which decide when the BS polls a UE
+    (``topics.polls_every_ue`` and each BSR's ``next_arrival``).
     """
 
     def __init__(self, bag_path: str | Path, scenario: ScenarioConfig, *,
@@ -354,7 +356,7 @@ class DirectBagWriter:
             self._bag.close()
             raise
         rec = topics.Record
-        self._tick = RecordCodec(rec(topics.TICK, topics.TICK_FIELDS)).encode
+        self._poll = RecordCodec(rec(topics.poll_topic(0), topics.POLL_FIELDS)).encode
         self._bsr = RecordCodec(rec(topics.bsr_topic(0), topics.BSR_FIELDS)).encode
         self._x2 = RecordCodec(rec(topics.X2, topics.x2_fields(n))).encode
         self._grant = RecordCodec(rec(topics.grant_topic(0), topics.GRANT_FIELDS)).encode
@@ -362,8 +364,9 @@ class DirectBagWriter:
         self._relay = RecordCodec(rec(topics.RELAY, topics.RELAY_FIELDS)).encode
         self._fm = RecordCodec(rec(topics.FRAME_METRICS, topics.frame_metrics_fields())).encode
         c = self._conn
-        self._c_clock, self._c_tick, self._c_x2 = c[topics.CLOCK], c[topics.TICK], c[topics.X2]
+        self._c_clock, self._c_x2 = c[topics.CLOCK], c[topics.X2]
         self._c_relay, self._c_fm = c[topics.RELAY], c[topics.FRAME_METRICS]
+        self._c_poll = [c[topics.poll_topic(i)] for i in range(n)]
         self._c_bsr = [c[topics.bsr_topic(i)] for i in range(n)]
         self._c_grant = [c[topics.grant_topic(i)] for i in range(n)]
         self._c_uplink = [c[topics.uplink_topic(i)] for i in range(n)]
@@ -373,6 +376,7 @@ class DirectBagWriter:
         self._run = -1
         self._sectors: tuple[int, ...] = ()
         self._mobility: list[UeMobility] = []
+        self._arrivals: list[UeModel] = []
         self._initial_battery = 0.0
 
     @property
@@ -382,7 +386,7 @@ class DirectBagWriter:
     def start_run(self, run: int) -> None:
         """Reset the per-run state exactly as the nodes do when a run starts."""
         from unvail_model import rng as rngs
-        from unvail_model.engine import make_uav
+        from unvail_model.engine import make_uav, make_ues
 
         s = self.scenario
         self._run = run
@@ -391,6 +395,9 @@ class DirectBagWriter:
                                      cell_radius=s.cell_radius, sigma=s.mobility_sigma,
                                      rng=rngs.stream(s.seed, run, rngs.MOBILITY + i))
                           for i in range(self.n)]
+        # The UEs' traffic, replayed from their own streams for the arrival times only (which
+        # do not depend on service): their next_arrival tells when the BS polls each UE.
+        self._arrivals = make_ues(s, run, self._sectors)
         self._initial_battery = make_uav(s, run, self._sectors).battery
 
     def event(self, record: EventRecord, drops: tuple[int, ...]) -> None:
@@ -400,16 +407,25 @@ class DirectBagWriter:
         write = self._write
         run, frame, event, t = record.run, record.frame, record.event, record.time
         ns = ros_time_ns(run, t)
+        epf = self.scenario.events_per_frame
         telemetry = is_telemetry_event(event, self.telemetry_period)
-        # BS: /clock, /bs/tick
+        every = topics.polls_every_ue(event, epf, self.telemetry_period)
+        report_pose = 1.0 if telemetry else 0.0
+        # BS: /clock
         write(self._c_clock, ns, encode_clock(ns))
-        write(self._c_tick, ns, self._tick((run, frame, event, t)))
-        # UEs: BSR (queue length after the arrivals), pose
+        # BS polls, UEs answer: BSR (queue length after the arrivals, next arrival), pose
         generated = (frame + 1) * self.scenario.packets_per_frame
         q, sectors = record.queue_lengths, self._sectors
-        for i in range(self.n):
+        for i, ue in enumerate(self._arrivals):
+            if event % epf == 0:
+                ue.start_frame(frame, 0.0 if frame == 0 else t)
+            if not (every or ue.next_arrival < t):
+                continue
+            ue.advance_to(t)
+            write(self._c_poll[i], ns, self._poll((run, frame, event, t, i, report_pose)))
             write(self._c_bsr[i], ns, self._bsr(
-                (run, frame, event, t, i, q[i], drops[i], generated, sectors[i])))
+                (run, frame, event, t, i, q[i], drops[i], generated, sectors[i],
+                 ue.next_arrival)))
             if telemetry:
                 x, y = self._mobility[i].advance_to(t)
                 write(self._c_ue_pose[i], ns, ue_pose(run, t, x, y))

@@ -30,10 +30,11 @@ __all__ = ["EmulationResult", "run_scenario", "ENGINES", "RunnerError"]
 
 ENGINES = ("graph", "direct")
 
-#: In the in-process graph the UAV and UE nodes (all with ``use_sim_time``) follow ``/clock``
-#: through one shared raw subscription (``unvail_ros.sim_time.share_clock``) instead of one
-#: each: one delivery per event instead of six, ~2 400 -> ~2 800 events/s (README, "Speed").
-SHARE_CLOCK = True
+#: In the in-process graph the BS sets the UAV's and the UEs' clocks (all with ``use_sim_time``)
+#: as it publishes ``/clock`` (``unvail_ros.sim_time.ClockSetter.drive``), instead of one raw
+#: subscription each: no ``/clock`` delivery per event at all (six before; README, "Speed").
+#: A recorder keeps its own subscription and records ``/clock``.
+DRIVE_CLOCKS = True
 
 
 class RunnerError(UnvailError):
@@ -287,7 +288,6 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
 
     from unvail_bs.bs_node import BsNode
     from unvail_ros.node_main import spin_until_done
-    from unvail_ros.sim_time import share_clock
     from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
 
@@ -308,17 +308,15 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
             nodes.append(recorder)
         common = {"telemetry_period": telemetry_period}
         bs = BsNode(context=context, parameter_overrides=_parameters(
-            scenario, first_run=first_run, extra_subscribers=extra))
+            scenario, first_run=first_run, extra_subscribers=extra, **common))
         uav = UavNode(context=context, policy=pol,
                       parameter_overrides=_parameters(scenario, **common))
         ues = [UeNode(node_name=f"ue_{i}", context=context,
-                      parameter_overrides=_parameters(scenario, ue_id=i, **common))
+                      parameter_overrides=_parameters(scenario, ue_id=i))
                for i in range(scenario.ue_count)]
         nodes += [bs, uav, *ues]
-        if SHARE_CLOCK:
-            # One process: the UAV and UE clocks follow /clock through one subscription (the
-            # BS sets its own clock as it publishes /clock; a recorder keeps its own).
-            share_clock([uav, *ues])
+        if DRIVE_CLOCKS:
+            bs.drive_clocks([uav, *ues])
         if result.trace is not None:
             bs.trace = result.trace
         bs.on_frame = frame_done

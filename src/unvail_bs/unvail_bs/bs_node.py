@@ -1,9 +1,12 @@
 """The neighbour BS node: the graph's timing reference and scheduler bookkeeping.
 
-Per event it publishes ``/clock`` and ``/bs/tick``, collects every UE's ``/ue_<i>/bsr``, forwards
-them with the UE sectors as X2 scheduling information (``/x2/scheduling``) to the UAV, receives the
-relayed packet (``/uav/relay``), accounts the frame metrics (``/bs/frame_metrics``) and advances
-time. It runs ``runs`` runs of ``frames`` frames, starting once every protocol topic is matched.
+Per event it publishes ``/clock``, polls the UEs whose buffer can have changed by itself
+(``/ue_<i>/poll``: a frame's first event, a passed ``next_arrival``, every ``telemetry_period``
+events) and collects their ``/ue_<i>/bsr``, forwards every buffer's length with the UE sectors
+as X2 scheduling information (``/x2/scheduling``) to the UAV, receives the relayed packet
+(``/uav/relay``), accounts the frame metrics (``/bs/frame_metrics``) and advances time. Between
+polls it keeps each buffer's length from the last report minus the packets relayed since. It
+runs ``runs`` runs of ``frames`` frames, starting once every protocol topic is matched.
 
     ros2 run unvail_bs bs_node --ros-args --params-file config/paper.yaml -p output_dir:=out
 """
@@ -62,15 +65,21 @@ class BsNode(Node):
         declare(self, "extra_subscribers", 0,
                 "extra subscribers (e.g. a recorder) every topic must have before starting")
         declare(self, "first_run", 0, "index of the first run (runs first_run .. +runs-1)")
+        declare(self, "telemetry_period", 10,
+                "poll every UE, and ask for its position, every this many events; 0: off")
         self.scenario = s = declare_scenario(self)
         self.n = s.ue_count
         self._decision_delay = s.decision_delay
         self.first_run = int(get(self, "first_run"))
         self.extra_subscribers = int(get(self, "extra_subscribers"))
         self.discovery_timeout = float(get(self, "discovery_timeout"))
+        self.telemetry_period = int(get(self, "telemetry_period"))
         if self.first_run < 0 or self.extra_subscribers < 0 or self.discovery_timeout <= 0:
             raise ConfigError("parameters 'first_run' and 'extra_subscribers' must be >= 0 "
                               "and 'discovery_timeout' > 0")
+        if self.telemetry_period < 0:
+            raise ConfigError(f"parameter 'telemetry_period' = {self.telemetry_period} is "
+                              "invalid: allowed >= 0 (0 turns telemetry off)")
         out = str(get(self, "output_dir"))
         self.output_dir = out or None
         self.done: Future = Future()
@@ -86,28 +95,35 @@ class BsNode(Node):
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
         n = self.n
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
-        self._pack_tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS)).packer()
+        self._pack_poll = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS)
+                                      ).packer()
         self._unpack_bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS)
-                                       ).unpacker(("queue_length", "dropped", "sector"))
+                                       ).unpacker(("queue_length", "dropped", "sector",
+                                                   "next_arrival"))
         self._pack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).packer()
         self._unpack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)
                                          ).unpacker()
         self._fm = RecordCodec(topics.Record(topics.FRAME_METRICS, topics.frame_metrics_fields()))
         self.clock_pub = self.create_publisher(topics.msg_class(topics.CLOCK_TYPE),
                                                topics.CLOCK, CLOCK_QOS)
-        self.tick_pub = self.create_publisher(fma, topics.TICK, PROTOCOL_QOS)
+        self.poll_pubs = [self.create_publisher(fma, topics.poll_topic(i), PROTOCOL_QOS)
+                          for i in range(n)]
         self.x2_pub = self.create_publisher(fma, topics.X2, PROTOCOL_QOS)
         self.fm_pub = self.create_publisher(fma, topics.FRAME_METRICS, TELEMETRY_QOS)
         self._send_clock = raw_publish(self.clock_pub)
-        self._send_tick = raw_publish(self.tick_pub)
+        self._send_poll = [raw_publish(p) for p in self.poll_pubs]
         self._send_x2 = raw_publish(self.x2_pub)
         # The BS is the time reference: it sets its own clock to each /clock it publishes.
         self._set_clock = ClockSetter(self)
-        # Event state: the BSRs of the current event, as decoded (floats).
+        # The BS's view of the UEs, as decoded (floats): each buffer's length (the last BSR's,
+        # minus the packets relayed since), sector and announced next arrival; the drops
+        # reported at the current event and how many polled UEs have not reported yet.
         self._queue = [0.0] * n
         self._sectors = [0.0] * n
-        self._drops = [0.0] * n
-        self._got = 0
+        self._next_arrival = [0.0] * n
+        self._dropped = 0.0
+        self._waiting = 0
+        self._epf = s.events_per_frame
         self._index: tuple[int, int, int, float] = (0, 0, 0, 0.0)
         self._bsr_subs = [
             self.create_subscription(fma, topics.bsr_topic(i), self._make_bsr_cb(i),
@@ -123,14 +139,19 @@ class BsNode(Node):
         self._ready_timer = self.create_timer(
             0.01, self._poll_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def drive_clocks(self, nodes: list[Node]) -> None:
+        """Set the clocks of ``nodes`` (same process) as ``/clock`` is published, in place of
+        their ``/clock`` subscriptions (see ``unvail_ros.sim_time.ClockSetter.drive``)."""
+        self._set_clock.drive(nodes)
+
     # -- start-up ------------------------------------------------------------------------------
     def missing_matches(self) -> list[str]:
         """What is not matched yet (empty when the graph is ready)."""
         missing = []
         extra = self.extra_subscribers
-        if self.tick_pub.get_subscription_count() < self.n + extra:
-            missing.append(f"{topics.TICK}: {self.tick_pub.get_subscription_count()} of "
-                           f"{self.n + extra} subscribers")
+        for i, pub in enumerate(self.poll_pubs):
+            if pub.get_subscription_count() < 1 + extra:
+                missing.append(f"{topics.poll_topic(i)}: UE {i} not subscribed")
         if self.x2_pub.get_subscription_count() < 1 + extra:
             missing.append(f"{topics.X2}: no UAV subscribed")
         for i, sub in enumerate(self._bsr_subs):
@@ -190,24 +211,40 @@ class BsNode(Node):
     def _publish_event(self) -> None:
         c = self._event_clock
         assert c is not None
-        self._got = 0
         run, event, t = c.run, c.event, c.time
-        frame = event // c.events_per_frame
+        frame = event // self._epf
         self._index = (run, frame, event, t)
         ns = ros_time_ns(run, t)
         self._set_clock(ns)
         self._send_clock(encode_clock(ns))
-        self._send_tick(self._pack_tick(run, frame, event, t))
+        self._dropped = 0.0
+        period = self.telemetry_period
+        if event % self._epf == 0 or (period and event % period == 0):
+            polled: list[int] | range = range(self.n)
+            report_pose = 1.0 if period and event % period == 0 else 0.0
+        else:
+            na = self._next_arrival
+            polled = [i for i in range(self.n) if na[i] < t]
+            report_pose = 0.0
+            if not polled:  # no buffer can have changed: the X2 information is current
+                self._send_x2(self._pack_x2(run, frame, event, t, self.n, *self._queue,
+                                            *self._sectors, 0.0))
+                return
+        self._waiting = len(polled)
+        pack, send = self._pack_poll, self._send_poll
+        for i in polled:
+            send[i](pack(run, frame, event, t, i, report_pose))
 
     def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
         unpack, n = self._unpack_bsr, self.n
-        queue, drops, sectors = self._queue, self._drops, self._sectors
+        queue, sectors, next_arrival = self._queue, self._sectors, self._next_arrival
 
         def on_bsr(data: bytes) -> None:
-            queue[i], drops[i], sectors[i] = unpack(data)
-            self._got += 1
-            if self._got == n:
-                self._send_x2(self._pack_x2(*self._index, n, *queue, *sectors, sum(drops)))
+            queue[i], dropped, sectors[i], next_arrival[i] = unpack(data)
+            self._dropped += dropped
+            self._waiting -= 1
+            if self._waiting == 0:
+                self._send_x2(self._pack_x2(*self._index, n, *queue, *sectors, self._dropped))
         return on_bsr
 
     def on_relay(self, data: bytes) -> None:
@@ -216,13 +253,15 @@ class BsNode(Node):
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         frame = int(frame_f)
-        dropped = int(sum(self._drops))
+        dropped = int(self._dropped)
         was_delivered = delivered > 0.5
         if self.trace is not None:
             self.trace.append(EventRecord(
                 int(run), frame, int(event_f), t, tuple(map(int, self._queue)), int(active),
                 int(before), int(ue), int(move), int(sector), int(distance), was_delivered,
                 demand, service, energy, battery, dropped))
+        if was_delivered:  # the UE's buffer lost its head packet
+            self._queue[int(ue)] -= 1.0
         c.advance(service if was_delivered else self._decision_delay)
         closed = m.add_event(frame, dropped, was_delivered, service, energy, switched > 0.5,
                              move != HOVER, battery, c.time)

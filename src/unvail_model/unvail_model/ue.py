@@ -99,7 +99,11 @@ class UeMobility:
     """
 
     __slots__ = ("sector", "sector_count", "cell_radius", "sigma", "_rng", "x", "y", "_lo",
-                 "_hi", "_time")
+                 "_hi", "_time", "_normals")
+
+    #: Standard normals drawn from the stream at once (the same values, in the same order, as
+    #: two per step: a step costs a list pop instead of a numpy call).
+    _BATCH = 256
 
     def __init__(self, *, sector: int, sector_count: int, cell_radius: float, sigma: float,
                  rng: np.random.Generator, time: float = 0.0) -> None:
@@ -111,6 +115,7 @@ class UeMobility:
         radius = cell_radius * math.sqrt(0.05 + 0.9 * float(rng.random()))
         self.x, self.y = radius * math.cos(angle), radius * math.sin(angle)
         self._time = time
+        self._normals: list[float] = []
 
     def _inside(self, x: float, y: float) -> bool:
         r = math.hypot(x, y)
@@ -124,8 +129,11 @@ class UeMobility:
         dt = t - self._time
         if dt > 0 and self.sigma > 0:
             s = self.sigma * math.sqrt(dt)
-            dx, dy = self._rng.normal(0.0, s, 2)
-            nx, ny = self.x + float(dx), self.y + float(dy)
+            normals = self._normals
+            if not normals:
+                # reversed, so that pop() hands them out in the order they were drawn
+                normals.extend(self._rng.standard_normal(self._BATCH).tolist()[::-1])
+            nx, ny = self.x + s * normals.pop(), self.y + s * normals.pop()
             if self._inside(nx, ny):
                 self.x, self.y = nx, ny
         self._time = max(self._time, t)

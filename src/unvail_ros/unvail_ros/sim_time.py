@@ -14,7 +14,8 @@ follows ``/clock``, but read ``/clock`` raw (8 bytes of CDR) and set the overrid
   of the first node, which sets every node's clock; the others' subscriptions are removed
   (the in-process runner: one delivery per event instead of one per node).
 - ``ClockSetter``: the node that publishes ``/clock`` (the BS) sets its own clock to each time
-  it publishes, instead of subscribing to itself.
+  it publishes, instead of subscribing to itself; in one process the other nodes can share
+  its clock (``ClockSetter.drive``: the in-process runner; no delivery per event at all).
 
 ``now()`` of such a node is the last ``/clock`` time, exactly as with rclpy's ``TimeSource``;
 if ``use_sim_time`` is switched off and on again, rclpy's own subscription takes over.
@@ -118,7 +119,7 @@ class ClockSetter:
     publishes, in place of a subscription to itself (which would add a delivery per event and
     nothing else). Does nothing if the node does not use simulated time."""
 
-    __slots__ = ("_set", "_last", "active")
+    __slots__ = ("_node", "_set", "_last", "active")
 
     def __init__(self, node: Node) -> None:
         source = node._time_source
@@ -126,8 +127,25 @@ class ClockSetter:
         if self.active:
             node.destroy_subscription(source._clock_sub)
             source._clock_sub = None
+        self._node = node
         self._set = node.get_clock().handle.set_ros_time_override
         self._last = _last_time([node])
+
+    def drive(self, nodes: Sequence[Node]) -> None:
+        """Make ``nodes`` (same process and context, following ``/clock``) share this node's
+        ROS clock, set to each time published, and remove their ``/clock`` subscriptions:
+        ``now()`` of every node is what their subscriptions would have set, with no delivery
+        and one clock update per event. Nodes without simulated time are left alone."""
+        sim = [n for n in nodes if n._time_source._clock_sub is not None]
+        if not sim or not self.active:
+            return
+        clock = self._node.get_clock()
+        for n in sim:
+            source = n._time_source
+            n.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+            n._clock = clock
+        self._last = _last_time([self._node, *sim])
 
     def __call__(self, ns: int) -> None:
         if self.active:

@@ -5,6 +5,14 @@ single ``layout.dim`` is labelled with the record's field names (``"run,frame,ev
 ``name[N]`` marks an N-value field), so every ROS tool shows what each value means and a reader
 needs nothing from this project. Each record starts with ``run, frame, event, time``: nothing
 downstream depends on timing. See docs/interfaces.md for the full table.
+
+The BS polls a UE for its buffer status report (``/ue_<i>/poll`` -> ``/ue_<i>/bsr``) only when
+the UE's buffer can have changed by itself: at the first event of every frame (the UE generates
+the frame's packets), when the ``next_arrival`` its last report announced has passed, and every
+``telemetry_period`` events (then the UE also reports its position). Between polls the BS keeps
+each buffer's length from the last report minus the packets relayed since, which is exactly the
+UE's queue: only arrivals and service change it. This is the lookahead of conservative parallel
+discrete-event simulation, and it is what lets an event cost about half of the messages.
 """
 
 from __future__ import annotations
@@ -14,12 +22,12 @@ from dataclasses import dataclass
 __all__ = [
     "Record",
     "CLOCK",
-    "TICK",
     "X2",
     "RELAY",
     "FRAME_METRICS",
     "UAV_POSE",
     "UAV_BATTERY",
+    "poll_topic",
     "bsr_topic",
     "grant_topic",
     "uplink_topic",
@@ -27,7 +35,7 @@ __all__ = [
     "BSR_FIELDS",
     "GRANT_FIELDS",
     "UPLINK_FIELDS",
-    "TICK_FIELDS",
+    "POLL_FIELDS",
     "RELAY_FIELDS",
     "x2_fields",
     "frame_metrics_fields",
@@ -40,6 +48,7 @@ __all__ = [
     "BATTERY_STATE",
     "CELL_FRAME",
     "msg_class",
+    "polls_every_ue",
 ]
 
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
@@ -52,12 +61,15 @@ BATTERY_STATE = "sensor_msgs/msg/BatteryState"
 CELL_FRAME = "cell"
 
 CLOCK = "/clock"
-TICK = "/bs/tick"
 X2 = "/x2/scheduling"
 RELAY = "/uav/relay"
 FRAME_METRICS = "/bs/frame_metrics"
 UAV_POSE = "/uav/pose"
 UAV_BATTERY = "/uav/battery"
+
+
+def poll_topic(ue: int) -> str:
+    return f"/ue_{ue}/poll"
 
 
 def bsr_topic(ue: int) -> str:
@@ -77,8 +89,8 @@ def ue_pose_topic(ue: int) -> str:
 
 
 INDEX = ("run", "frame", "event", "time")
-TICK_FIELDS = INDEX
-BSR_FIELDS = (*INDEX, "ue", "queue_length", "dropped", "generated", "sector")
+POLL_FIELDS = (*INDEX, "ue", "report_pose")
+BSR_FIELDS = (*INDEX, "ue", "queue_length", "dropped", "generated", "sector", "next_arrival")
 GRANT_FIELDS = (*INDEX, "ue", "move", "uav_sector")
 UPLINK_FIELDS = (*INDEX, "ue", "has_packet", "service_demand")
 RELAY_FIELDS = (*INDEX, "ue", "move", "active_ue", "uav_sector_before", "uav_sector",
@@ -116,7 +128,7 @@ class Record:
 
 def protocol_topics(ue_count: int) -> list[Record]:
     """The lockstep topics, in the order an event uses them."""
-    out = [Record(TICK, TICK_FIELDS)]
+    out = [Record(poll_topic(i), POLL_FIELDS) for i in range(ue_count)]
     out += [Record(bsr_topic(i), BSR_FIELDS) for i in range(ue_count)]
     out.append(Record(X2, x2_fields(ue_count)))
     out += [Record(grant_topic(i), GRANT_FIELDS) for i in range(ue_count)]
@@ -142,3 +154,11 @@ def msg_class(msgtype: str) -> type:
 
     pkg, _, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def polls_every_ue(event: int, events_per_frame: int, telemetry_period: int) -> bool:
+    """Whether the BS polls every UE at ``event``: a frame's first event (the UEs generate its
+    packets), and every ``telemetry_period`` events (the UEs also report their positions).
+    At other events it polls only the UEs whose announced ``next_arrival`` has passed."""
+    return event % events_per_frame == 0 or (telemetry_period > 0 and
+                                             event % telemetry_period == 0)

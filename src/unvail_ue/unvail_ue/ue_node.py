@@ -1,8 +1,10 @@
 """The UE node: one UE's traffic and FIFO queue (``unvail_model.UeModel``) on the graph.
 
-Subscribes ``/bs/tick`` (an event starts: enqueue arrivals, report the buffer status on
-``/ue_<i>/bsr``) and ``/ue_<i>/grant`` (the UAV serves this UE: send the head packet on
-``/ue_<i>/uplink``). Publishes ``/ue_<i>/pose`` every ``telemetry_period`` events.
+Subscribes ``/ue_<i>/poll`` (the BS asks for a buffer status report at an event's time: enqueue
+the packets that arrived before it, report on ``/ue_<i>/bsr`` the queue length, the drops and
+the time of the next arrival) and ``/ue_<i>/grant`` (the UAV serves this UE: send the head packet
+on ``/ue_<i>/uplink``). Publishes ``/ue_<i>/pose`` when a poll asks for it (every
+``telemetry_period`` events of the BS).
 
     ros2 run unvail_ue ue_node --ros-args --params-file config/paper.yaml -p ue_id:=3 \
         -r __node:=ue_3
@@ -41,7 +43,6 @@ class UeNode(Node):
         declare(self, "arrival_rate", 0.0,
                 "this UE's arrival rate, packets/s; 0 takes arrival_rates[ue_id]")
         declare(self, "sector", -1, "this UE's sector; -1 takes ue_sectors[ue_id]")
-        declare(self, "telemetry_period", 10, "publish the pose every this many events; 0: off")
         self.scenario = declare_scenario(self)
         self.ue_id = int(get(self, "ue_id"))
         n = self.scenario.ue_count
@@ -58,10 +59,6 @@ class UeNode(Node):
             raise ConfigError(f"parameter 'sector' = {sector} is invalid: allowed 0 to "
                               f"{self.scenario.sector_count - 1}, or -1 for ue_sectors[ue_id]")
         self._sector_override = sector
-        self.telemetry_period = int(get(self, "telemetry_period"))
-        if self.telemetry_period < 0:
-            raise ConfigError(f"parameter 'telemetry_period' = {self.telemetry_period} is "
-                              "invalid: allowed >= 0 (0 turns telemetry off)")
         self.model: UeModel | None = None
         self.mobility: UeMobility | None = None
         self.run = -1
@@ -69,7 +66,9 @@ class UeNode(Node):
         self._events_per_frame = self.scenario.events_per_frame
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
-        self._unpack_tick = RecordCodec(topics.Record(topics.TICK, topics.TICK_FIELDS)).unpacker()
+        self._unpack_poll = RecordCodec(topics.Record(
+            topics.poll_topic(i), topics.POLL_FIELDS)).unpacker(
+                ("run", "frame", "event", "time", "report_pose"))
         self._unpack_grant = RecordCodec(topics.Record(
             topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker(topics.GRANT_FIELDS[:4])
         self._pack_bsr = RecordCodec(topics.Record(
@@ -83,7 +82,7 @@ class UeNode(Node):
         self._send_bsr = raw_publish(self.bsr_pub)
         self._send_uplink = raw_publish(self.uplink_pub)
         self._send_pose = raw_publish(self.pose_pub)
-        self.create_subscription(fma, topics.TICK, self.on_tick, PROTOCOL_QOS, raw=True)
+        self.create_subscription(fma, topics.poll_topic(i), self.on_poll, PROTOCOL_QOS, raw=True)
         self.create_subscription(fma, topics.grant_topic(i), self.on_grant, PROTOCOL_QOS,
                                  raw=True)
         use_raw_clock(self)
@@ -107,8 +106,8 @@ class UeNode(Node):
 
     # The two callbacks run once per event or more: they keep to floats as decoded (run, frame
     # and event are whole numbers; ``==`` and ``%`` treat 3.0 as 3) and bound C calls.
-    def on_tick(self, data: bytes) -> None:
-        run_f, frame_f, event_f, t = self._unpack_tick(data)
+    def on_poll(self, data: bytes) -> None:
+        run_f, frame_f, event_f, t, report_pose = self._unpack_poll(data)
         if event_f == 0 or run_f != self.run:
             self._start_run(int(run_f))
         model = self.model
@@ -117,9 +116,8 @@ class UeNode(Node):
             model.start_frame(int(frame_f), 0.0 if frame_f == 0 else t)
         drops = model.advance_to(t)
         self._send_bsr(self._pack_bsr(run_f, frame_f, event_f, t, self.ue_id, len(model.queue),
-                                      drops, model.generated, model.sector))
-        period = self.telemetry_period
-        if period and event_f % period == 0:
+                                      drops, model.generated, model.sector, model.next_arrival))
+        if report_pose:
             assert self.mobility is not None
             x, y = self.mobility.advance_to(t)
             self._send_pose(ue_pose(int(run_f), t, x, y))
