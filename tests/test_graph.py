@@ -82,5 +82,9 @@ def test_node_rejects_bad_parameter(ros_domain_id: int) -> None:
         with pytest.raises(ConfigError, match=r"ue_sectors\[2\]' = 27 .*UE 0 is already"):
             UeNode(context=context, parameter_overrides=[
                 Parameter("ue_sectors", value=[27, 5, 27, 10, 25])])
+        from unvail_bs.bs_node import BsNode
+
+        with pytest.raises(ConfigError, match=r"telemetry_period' = -3 is invalid: allowed >= 0"):
+            BsNode(context=context, parameter_overrides=[Parameter("telemetry_period", value=-3)])
     finally:
         rclpy.try_shutdown(context=context)
