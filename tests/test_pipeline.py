@@ -32,9 +32,11 @@ def test_demo_end_to_end_through_the_graph(tmp_path: Path, ros_domain_id: int,
     out = tmp_path / "demo"
     # WHEN the demo runs: 2 training runs + 1 test run of 2 frames recorded through the graph,
     # 1 epoch, closed loop (1 run of 2 frames per scenario) in the graph
+    # and one small DAgger round (1 learner run of 1 frame, direct engine, 1 epoch)
     code = main(["demo", "--config", str(config), "--out", str(out), "--train-runs", "2",
-                 "--test-runs", "1", "--frames", "2", "--epochs", "1", "--eval-frames", "2",
-                 "--quiet"])
+                 "--test-runs", "1", "--frames", "2", "--epochs", "1", "--eval-runs", "1",
+                 "--eval-frames", "2", "--dagger", "1", "--dagger-runs", "1",
+                 "--dagger-frames", "1", "--dagger-epochs", "1", "--quiet"])
     # THEN it succeeds and prints the headline numbers and where the report is
     assert code == 0
     text = capfd.readouterr().out
@@ -68,6 +70,7 @@ def test_demo_end_to_end_through_the_graph(tmp_path: Path, ros_domain_id: int,
     p = json.loads((out / "pipeline.json").read_text())
     assert {"record", "train_full", "evaluate_full", "report", "total"} <= set(p["timings"])
     assert "full" in p["headline"]
+    assert p["headline"]["full"]["dagger"]["rounds"] == 1
 
 
 def test_out_dir_rules(tmp_path: Path) -> None:
@@ -110,8 +113,8 @@ def test_reproduce_both_feature_sets_direct(tmp_path: Path,
     out = tmp_path / "rep"
     code = main(["reproduce", "--config", str(config), "--out", str(out), "--engine", "direct",
                  "--eval-engine", "direct", "--train-runs", "1", "--test-runs", "1",
-                 "--frames", "2", "--epochs", "1", "--eval-frames", "2", "--no-new-rates",
-                 "--quiet"])
+                 "--frames", "2", "--epochs", "1", "--eval-runs", "1", "--eval-frames", "2",
+                 "--no-new-rates", "--dagger", "0", "--quiet"])
     assert code == 0
     assert "learner 'paper'" in capsys.readouterr().out
     # THEN both learners are trained and evaluated against the same expert runs

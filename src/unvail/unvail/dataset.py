@@ -12,6 +12,12 @@ their values sit at a fixed byte offset of each record (``RecordCodec.data_offse
 gathered for a whole chunk at once with numpy. Memory holds one chunk and one bag's columns,
 never a list of messages; the output arrays are preallocated from the summary's message counts.
 
+With ``label="expert"`` the action is not the recorded one but the expert's decision on the
+recorded state (``expert_labels``: the expert rule of SPEC.md, vectorised, with the bag's
+scenario thresholds; the move by the movement rule from the UAV's sector before the move).
+That is how DAgger labels the states a learner visited; the provenance says so and counts how
+often the recorded decision already was the expert's.
+
 The scenario (UE count, queue limit, sectors, seed) comes from the bag's ``custom_data``
 (``unvail.scenario``, see ``unvail.bag``), or from ``scenario=`` for a bag recorded by other tools.
 """
@@ -49,7 +55,15 @@ __all__ = [
     "samples_from_bags",
     "convert_bags",
     "FEATURE_LAYOUT",
+    "LABELS",
+    "expert_labels",
+    "relabel_with_expert",
 ]
+
+#: What a sample's action (``ue``, ``move``) can be: ``recorded``, the decision in the bag
+#: (``/uav/relay``); ``expert``, the expert's decision on the recorded state (DAgger: the
+#: states a learner visited, labelled by the demonstrator).
+LABELS = ("recorded", "expert")
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_SIZE = 1 + 8 + 20   # opcode, record length, (summary start, summary offset start, crc)
@@ -744,13 +758,17 @@ def _progress(total: int, enabled: bool) -> Any:
 
 
 def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | None = None,
-                      progress: bool = False) -> Samples:
+                      progress: bool = False, label: str = "recorded") -> Samples:
     """One data set from the events of ``bags`` (in the order given, each bag in its order).
 
-    ``scenario`` is used for bags that do not record theirs. Raises ``BagReadError`` or
+    ``scenario`` is used for bags that do not record theirs. ``label`` (``LABELS``):
+    ``recorded`` keeps the bag's decisions as the labels; ``expert`` replaces them by the
+    expert's decisions on the recorded states (``relabel_with_expert``). Raises ``BagReadError`` or
     ``BagContentError`` naming the bag and the problem: missing/truncated/corrupt files, bags
     without the needed topics, bags of different UE counts (or queue limits, sector counts).
     """
+    if label not in LABELS:
+        raise BagContentError(f"label = {label!r}; choose one of {', '.join(LABELS)}")
     if not bags:
         raise BagContentError("no bag given; give one or more bag folders or .mcap files")
     opened = [_open_bag(b, scenario) for b in bags]
@@ -799,12 +817,19 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
         "runs": [r for s in sources for r in s["runs"]],
         "layout": FEATURE_LAYOUT,
     }
-    return Samples(**{k: v[:at] for k, v in out.items()}, queue_limit=first.scenario.queue_limit,
-                   sector_count=first.scenario.sector_count, provenance=provenance)
+    samples = Samples(**{k: v[:at] for k, v in out.items()},
+                      queue_limit=first.scenario.queue_limit,
+                      sector_count=first.scenario.sector_count, provenance=provenance)
+    if label == "expert":
+        return relabel_with_expert(samples, first.scenario)
+    samples.provenance["label"] = {"source": "recorded", "what": "the decisions in the bags "
+                                   "(/uav/relay ue, move)"}
+    return samples
 
 
 def convert_bags(bags: Sequence[str | Path], out: str | Path, *, force: bool = False,
-                 scenario: ScenarioConfig | None = None, progress: bool = False) -> Samples:
+                 scenario: ScenarioConfig | None = None, progress: bool = False,
+                 label: str = "recorded") -> Samples:
     """``samples_from_bags`` written to ``out`` (atomically: never a partial file there).
 
     Refuses an existing ``out`` unless ``force`` (checked before any bag is read).
@@ -816,6 +841,77 @@ def convert_bags(bags: Sequence[str | Path], out: str | Path, *, force: bool = F
     if target.is_dir():
         raise OutputExistsError(f"output {target} is a folder; give a file name such as "
                                 f"{target / 'train.npz'}")
-    samples = samples_from_bags(bags, scenario=scenario, progress=progress)
+    samples = samples_from_bags(bags, scenario=scenario, progress=progress, label=label)
     save_samples(target, samples)
     return samples
+
+
+# -- expert labels --------------------------------------------------------------------------------
+
+def expert_labels(queue_lengths: np.ndarray, active_ue: np.ndarray, *, queue_limit: int,
+                  overflow_margin: int, service_threshold: int) -> np.ndarray:
+    """``unvail_model.expert.expert_ue`` for arrays: the expert's UE (int8) for every row of
+    ``queue_lengths`` ``(n, N)`` with the active UE ``active_ue`` ``(n,)`` (-1: first event).
+
+    numpy's ``argmax`` returns the first maximum, which is the rule's tie-break (lowest id).
+    """
+    q = np.asarray(queue_lengths)
+    p = np.asarray(active_ue).astype(np.intp)
+    rows = np.arange(len(q))
+    best = q.argmax(axis=1) if len(q) else np.zeros(0, np.intp)
+    top = q[rows, best]
+    first = p < 0
+    stay = np.where(first, best, p)
+    k = np.where(queue_limit - top < overflow_margin, best, stay)      # rule 1
+    k = np.where(q[rows, k] < service_threshold, best, k)              # rule 2
+    k = np.where(top < service_threshold, stay, k)                     # rule 3
+    k = np.where(q[rows, k] == 0, best, k)                             # rule 4
+    return np.where(first, best, k).astype(np.int8)
+
+
+def relabel_with_expert(samples: Samples, scenario: ScenarioConfig) -> Samples:
+    """``samples`` with ``ue`` and ``move`` replaced by the expert's decision on each state.
+
+    The expert uses ``scenario``'s ``queue_limit``, ``overflow_margin`` and
+    ``service_threshold``; the move is the movement rule toward the expert's UE from
+    ``uav_sector`` (the sector before the move). The provenance's ``label`` entry records this
+    and how many recorded decisions were the expert's already (``recorded_agreement``: the
+    closed-loop agreement of the policy that made the bags, on the states it visited).
+    """
+    from unvail_model.orbit import HOVER, MOVE_CCW, MOVE_CW
+
+    if samples.queue_limit != scenario.queue_limit:
+        raise BagContentError(f"the samples have queue_limit {samples.queue_limit}, the "
+                              f"scenario {scenario.queue_limit}; relabel with their scenario")
+    ue = expert_labels(samples.queue_lengths, samples.active_ue,
+                       queue_limit=scenario.queue_limit,
+                       overflow_margin=scenario.overflow_margin,
+                       service_threshold=scenario.service_threshold)
+    n = len(samples)
+    uav = samples.uav_sector.astype(np.int16)
+    target = samples.ue_sectors[np.arange(n), ue].astype(np.int16)
+    sc = samples.sector_count
+    ccw = (target - uav) % sc
+    cw = sc - ccw
+    tie = np.where(uav < target, MOVE_CCW, MOVE_CW)
+    move = np.where(ccw < cw, MOVE_CCW, np.where(cw < ccw, MOVE_CW, tie))
+    move = np.where(uav == target, HOVER, move).astype(np.int8)
+    same_ue = int(np.count_nonzero(ue == samples.ue))
+    prov = dict(samples.provenance)
+    prov["label"] = {
+        "source": "expert",
+        "what": "the expert's decision on each recorded state (unvail.dataset.expert_labels: "
+                "SPEC.md's rule with the scenario's queue_limit, overflow_margin and "
+                "service_threshold; the move by the movement rule), not the recorded one",
+        "thresholds": {"queue_limit": scenario.queue_limit,
+                       "overflow_margin": scenario.overflow_margin,
+                       "service_threshold": scenario.service_threshold},
+        "samples": n,
+        "recorded_agreement": same_ue / n if n else None,
+        "relabelled": n - same_ue,
+    }
+    fields = {name: getattr(samples, name) for name in
+              ("queue_lengths", "active_ue", "uav_sector", "ue_sectors", "run", "frame",
+               "event")}
+    return Samples(**fields, ue=ue, move=move, queue_limit=samples.queue_limit,
+                   sector_count=sc, provenance=prov)

@@ -386,7 +386,7 @@ def _training_info(model_dir: Path | None) -> dict[str, Any]:
         saved = json.loads((Path(model_dir) / "metrics.json").read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return {}
-    return {k: saved[k] for k in ("seconds", "steps", "engine") if k in saved}
+    return {k: saved[k] for k in ("seconds", "steps", "engine", "dagger") if k in saved}
 
 
 def _offline_accuracy(model: Any, scenario: ScenarioConfig, first_run: int) -> dict[str, Any]:

@@ -24,7 +24,7 @@ import os
 import platform
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -43,10 +43,12 @@ from .evaluate import (
     scenario_files,
     write_evaluation,
 )
-from .runner import ENGINES
+from .runner import ENGINES, run_scenario
 
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
-           "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline", "relative_to_cwd"]
+           "DAGGER_DEFAULTS",
+           "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline", "relative_to_cwd",
+           "BagCollector"]
 
 #: What ``run_pipeline`` writes at the top of ``out`` (``--force`` removes exactly these).
 OUTPUTS = ("data", "report.md", "pipeline.json")
@@ -77,11 +79,27 @@ class PipelineConfig:
     eval_first_run: int = DEFAULT_FIRST_RUN
     new_rates: bool = True            # evaluate the new-rates scenarios too
     telemetry_period: int = 10        # positions / battery in the bags every N events
+    dagger_iterations: int = 0        # DAgger rounds after the behavioural cloning
+    dagger_runs: int = 2              # learner runs per round (from the training runs)
+    dagger_frames: int = 0            # frames per DAgger run (0: ``frames``)
+    dagger_epochs: int = 5            # epochs of each warm-started retraining
+    dagger_lr: float | None = None    # their learning rate (None: the recipe's)
+    dagger_features: tuple[str, ...] = ("full",)   # the learners DAgger improves
     note: str = ""
 
     def __post_init__(self) -> None:
         for name in ("train_runs", "test_runs", "frames", "epochs", "eval_runs", "eval_frames",
                      "batch_size"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
+                                    "integer >= 1")
+        for name in ("dagger_iterations", "dagger_frames"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
+                                    "integer >= 0")
+        for name in ("dagger_runs", "dagger_epochs"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
@@ -94,40 +112,73 @@ class PipelineConfig:
             raise PipelineError(f"pipeline option features = {self.features!r}: allowed "
                                 "'full' and/or 'paper'")
         object.__setattr__(self, "features", tuple(dict.fromkeys(self.features)))
+        if any(f not in ("full", "paper") for f in self.dagger_features):
+            raise PipelineError(f"pipeline option dagger_features = {self.dagger_features!r}: "
+                                "allowed 'full' and/or 'paper'")
+        object.__setattr__(self, "dagger_features", tuple(self.dagger_features))
 
     def replace(self, **changes: Any) -> PipelineConfig:
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
 
+    def dagger(self, features: str = "full") -> Any:
+        """The ``unvail_policy.dagger.DaggerConfig`` of these options for the learner of
+        ``features`` (None: no DAgger for it)."""
+        if not self.dagger_iterations or features not in self.dagger_features:
+            return None
+        from unvail_policy.dagger import DaggerConfig
+
+        return DaggerConfig(iterations=self.dagger_iterations, runs=self.dagger_runs,
+                            frames=self.dagger_frames or self.frames,
+                            epochs=self.dagger_epochs, learning_rate=self.dagger_lr)
+
     def describe(self) -> str:
         """One sentence: the sizes, next to the paper's."""
+        dagger = (f"; then, for {', '.join(self.dagger_features)}, {self.dagger_iterations} "
+                  f"DAgger round(s) of {self.dagger_runs} learner run(s) x "
+                  f"{self.dagger_frames or self.frames} frames, {self.dagger_epochs} epochs "
+                  "each" if self.dagger_iterations and self.dagger_features else "")
         return (f"{self.note}: {self.train_runs} expert training run(s) and {self.test_runs} "
                 f"test run(s) of {self.frames} frames (the paper: 10 runs of 50 frames x 1000 "
                 f"events); training with the paper's recipe, {self.epochs} epochs (the "
-                f"paper: 40), batch {self.batch_size}, features {', '.join(self.features)}; "
-                f"closed loop over {self.eval_runs} run(s) of {self.eval_frames} frames per "
-                "scenario and policy")
+                f"paper: 40), batch {self.batch_size}, features {', '.join(self.features)}"
+                f"{dagger}; closed loop over {self.eval_runs} run(s) of {self.eval_frames} "
+                "frames per scenario and policy")
 
     def events(self, per_frame: int = 1000) -> dict[str, int]:
         """Events each stage runs, with ``per_frame`` events per frame."""
         scenarios = 3 if self.new_rates else 1
+        dagger = (self.dagger_iterations + 1) * self.dagger_runs * (
+            self.dagger_frames or self.frames) * per_frame if self.dagger_iterations else 0
+        learners = len([f for f in self.features if f in self.dagger_features])
         return {"record": (self.train_runs + self.test_runs) * self.frames * per_frame,
+                "dagger": learners * dagger,
                 "evaluate": scenarios * (1 + len(self.features)) * self.eval_runs
                 * self.eval_frames * per_frame}
 
 
-#: ``unvail demo``: sized by measurement: 140 s on the 2-core machine (graph recording 110 000
-#: events at ~1500 events/s with the bag recorder, 40 epochs on 80 000 samples in 37 s, closed
-#: loop 60 000 events in 25 s). Fewer training runs cost accuracy fast (test accuracy 94.7 %
-#: with 6 runs, 96.1 % with 8, 98.5 % with 10, measured with the direct engine's samples).
-DEMO = PipelineConfig(
-    name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=1, eval_frames=10,
-    features=("full",), note="demo scale")
+#: DAgger as the pipelines run it (measured on the paper scale with the direct engine, 5
+#: evaluation runs x 50 frames from run 1000; see docs/dagger.md): 4 rounds, each the learner on
+#: all 10 training runs for their first 3 frames (the start-of-run transient, where the mean
+#: EDT per frame is decided and the expert's demonstrations hold only 10 examples), relabelled
+#: by the expert, then 5 warm-started epochs at learning rate 3e-4 on everything so far.
+DAGGER_DEFAULTS: dict[str, Any] = {"dagger_iterations": 4, "dagger_runs": 10, "dagger_frames": 3,
+                                   "dagger_epochs": 5, "dagger_lr": 3e-4}
 
-#: ``unvail reproduce``: the paper's scale (closed loop: one run of 50 frames per scenario and
-#: policy, as the paper's figures).
+#: ``unvail demo``: sized by measurement: 140 s on the 2-core machine without DAgger (graph
+#: recording 110 000 events at ~1500 events/s with the bag recorder, 40 epochs on 80 000
+#: samples in 37 s, closed loop 60 000 events in 25 s). Fewer training runs cost accuracy fast
+#: (test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 % with 10, measured with the direct
+#: engine's samples). DAgger and a second closed-loop run per scenario add about a minute.
+DEMO = PipelineConfig(
+    name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=2, eval_frames=10,
+    features=("full",), **DAGGER_DEFAULTS, note="demo scale")
+
+#: ``unvail reproduce``: the paper's scale; closed loop: three runs of 50 frames per scenario
+#: and policy (the paper's figures show one; one run's mean EDT per frame swings by tens of
+#: per cent with a single early drop). DAgger for the ``full`` learner.
 REPRODUCE = PipelineConfig(
-    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=1,
-    eval_frames=50, features=("full", "paper"), note="the paper's scale")
+    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=3,
+    eval_frames=50, features=("full", "paper"), **DAGGER_DEFAULTS, note="the paper's scale")
 
 
 @dataclass
@@ -171,8 +222,69 @@ def headline(result: PipelineResult) -> dict[str, Any]:
                 "longest_session_learner": c["longest_session_run"]["learner"],
                 "agreement": s.learner.agreement_rate,
                 "accuracy": (s.accuracy or {}).get("accuracy")}
+        d = (result.training.get(features) or {}).get("dagger")
+        if d:
+            entry["dagger"] = {"rounds": len([r for r in d["rounds"] if r["total_samples"]]),
+                               "samples_added": d["samples_added"],
+                               "agreement": [r["agreement"] for r in d["rounds"]]}
         out[features] = entry
     return out
+
+
+class BagCollector:
+    """DAgger's data path: run the current learner in closed loop on training runs, record
+    each run as a bag (direct engine: the graph's bytes, much faster), convert the bags with
+    the expert's labels (``unvail.dataset.samples_from_bags(..., label="expert")``).
+
+    Round ``i`` runs ``runs`` runs of ``frames`` frames, taken in turn from ``train_runs``
+    (the expert's training runs: same arrivals, never the test or evaluation runs). Each
+    round's data set is kept as ``out_dir/round_<i>.npz``; its bags ``round_<i>_bag_run<r>``
+    too when ``keep_bags`` (they take ~1 kB per event), else they are removed once converted.
+    """
+
+    def __init__(self, scenario: Any, out_dir: Path, *, runs: int, frames: int,
+                 train_runs: Sequence[int], engine: str = "direct", keep_bags: bool = False,
+                 progress: bool = False) -> None:
+        if not train_runs:
+            raise PipelineError("DAgger needs the training runs' indices to run the learner on")
+        self.scenario = scenario.replace(runs=1, frames=frames)
+        self.out_dir = Path(out_dir)
+        self.runs, self.frames = runs, frames
+        self.train_runs = [int(r) for r in train_runs]
+        self.engine, self.keep_bags, self.progress = engine, keep_bags, progress
+
+    def runs_of(self, iteration: int) -> list[int]:
+        t = self.train_runs
+        return [t[((iteration - 1) * self.runs + j) % len(t)] for j in range(self.runs)]
+
+    def __call__(self, model: Any, iteration: int) -> Any:
+        from unvail_model.samples import save_samples
+        from unvail_policy import BcPolicy
+
+        from .dataset import samples_from_bags
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        bags = []
+        for run in self.runs_of(iteration):
+            bag = self.out_dir / f"round_{iteration}_bag_run{run}"
+            if bag.exists():
+                shutil.rmtree(bag)
+            policy = BcPolicy(model, source=f"DAgger round {iteration} learner")
+            result = run_scenario(self.scenario, engine=self.engine, policy=policy,
+                                  first_run=run, bag=bag, telemetry_period=0,
+                                  progress=self.progress, isolated=self.engine == "graph")
+            if result.interrupted:
+                raise KeyboardInterrupt
+            bags.append(bag)
+        samples = samples_from_bags(bags, label="expert")
+        samples.provenance["dagger"] = {"iteration": iteration, "runs": self.runs_of(iteration),
+                                        "frames": self.frames, "engine": self.engine,
+                                        "policy": "the round's learner (bc)"}
+        save_samples(self.out_dir / f"round_{iteration}.npz", samples)
+        if not self.keep_bags:
+            for bag in bags:
+                shutil.rmtree(bag, ignore_errors=True)
+        return samples
 
 
 def _is_output(p: Path) -> bool:
@@ -287,15 +399,30 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
     from unvail_policy import train_from_files
 
     for i, features in enumerate(cfg.features, start=1):
+        dagger = cfg.dagger(features)
         log(f"[2/4] training ({features} features, {cfg.epochs} epochs, batch "
-            f"{cfg.batch_size}) [{i}/{len(cfg.features)}]")
+            f"{cfg.batch_size}"
+            + (f", then {dagger.iterations} DAgger round(s)" if dagger else "")
+            + f") [{i}/{len(cfg.features)}]")
         done = _timed(timings, f"train_{features}")
+        collect = None
+        if dagger is not None:
+            from unvail_model.config import scenario_from_file
+
+            sc = scenario_from_file(config_file)
+            if cfg.scenario_seed is not None:
+                sc = sc.replace(seed=cfg.scenario_seed)
+            collect = BagCollector(sc, data / f"dagger_{features}", runs=dagger.runs,
+                                   frames=dagger.frames, train_runs=range(cfg.train_runs))
         tr = train_from_files([data / "train.npz"], [data / "test.npz"], features=features,
                               out_dir=out / f"model_{features}", epochs=cfg.epochs,
-                              batch_size=cfg.batch_size, seed=cfg.seed, progress=progress)
+                              batch_size=cfg.batch_size, seed=cfg.seed, progress=progress,
+                              dagger=dagger, collect=collect, log=log)
         done()
         result.training[features] = {**tr.metrics_dict(), "seconds": tr.seconds,
                                      "steps": tr.steps}
+        if dagger is not None:
+            result.training[features]["dagger"] = tr.model.provenance.get("dagger")
         for name in result.training[features]:
             if isinstance(result.training[features][name], dict):
                 result.training[features][name].pop("confusion", None)

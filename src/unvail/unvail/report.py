@@ -301,6 +301,46 @@ def _ok(flag: bool | None) -> str:
     return "–" if flag is None else ("yes" if flag else "**no**")
 
 
+def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
+    """Markdown lines on what DAgger did (empty without DAgger)."""
+    if not summary or not summary.get("rounds"):
+        return []
+    cfg = summary.get("config") or {}
+    rounds = summary["rounds"]
+    trained = [r for r in rounds if r.get("total_samples")]
+    out = ["", f"{h}# DAgger", "",
+           f"After the behavioural cloning, {len(trained)} DAgger round(s) (Ross, Gordon & "
+           f"Bagnell 2011): each ran the current learner in closed loop on {cfg.get('runs')} "
+           f"training run(s) of {cfg.get('frames')} frames (the expert's training arrivals; "
+           "direct engine, recorded as bags), labelled every state it visited with the "
+           "expert's decision (`unvail dataset --label expert`), added them to all earlier "
+           "data and retrained "
+           + (f"({cfg.get('epochs')} epochs, warm-started from the previous weights"
+              + (f", learning rate {cfg['learning_rate']:g}" if cfg.get("learning_rate")
+                 else "") + ")." if cfg.get("warm_start", True) else
+              "from scratch with the full recipe.")
+           + " Row i's states were visited by the learner of row i − 1 (row 1's by the "
+           "behavioural-cloning learner); its agreement is that learner's closed-loop agreement "
+           "with the expert on the states it visited (training runs; the evaluation below uses "
+           "other runs)."
+           + (" The last row measures the final learner and is not trained on." if
+              len(rounds) > len(trained) else ""), ""]
+    bc = summary.get("behavioural_cloning") or {}
+    demo = sum(int((bc.get(k) or {}).get("samples") or 0) for k in ("train", "validation"))
+    rows = [[0, "–", "–", "–", demo or "–",
+             _pct((bc.get("test") or {}).get("accuracy")), "behavioural cloning"]]
+    for r in rounds:
+        test = (r.get("metrics") or {}).get("test") or {}
+        rows.append([r["iteration"], ", ".join(str(x) for x in r.get("runs") or []) or "–",
+                     r["samples_added"], _pct(r.get("agreement")),
+                     r.get("total_samples") or "–", _pct(test.get("accuracy")),
+                     f"{r['relabelled']} relabelled" + ("" if r.get("total_samples")
+                                                        else "; final learner, not trained")])
+    out += [_table(("round", "runs", "states visited", "closed-loop agreement",
+                    "trained on", "test accuracy", "note"), rows), ""]
+    return out
+
+
 def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
                     title: str | None = None) -> str:
     """The report of ``eval_dir`` as markdown; image links get ``prefix`` (a relative path
@@ -316,8 +356,11 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
     parts.append(f"Checkpoint `{m.get('model')}`, features `{features}`; closed loop in the "
                  f"**{settings.get('engine')}** engine from run {settings.get('first_run')}.")
     if history:
-        parts.append(f"Trained for {len(history)} epochs"
-                     + (" (the paper: 40)." if len(history) != 40 else " (as the paper)."))
+        bc = [r for r in history if not r.get("dagger_round")]
+        more = len(history) - len(bc)
+        parts.append(f"Trained for {len(bc)} epochs"
+                     + (" (the paper: 40)" if len(bc) != 40 else " (as the paper)")
+                     + (f", then {more} epochs of DAgger retraining." if more else "."))
     parts.append("")
 
     # training
@@ -346,6 +389,7 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
                      + (f" for {samples} training samples" if samples else "")
                      + f" ({info.get('steps', '?')} steps); the paper: under 30 min on a GPU "
                      "for 28 h of expert data.")
+    parts += dagger_section(info.get("dagger"), h)
     parts += ["", _img(prefix, "training_curves.png", "loss and accuracy over epochs", d),
               _img(prefix, "confusion.png", "confusion matrix", d), ""]
 

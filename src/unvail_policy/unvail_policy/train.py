@@ -179,12 +179,18 @@ def evaluate_samples(model: TrainedModel, samples: Samples) -> EvalResult:
 # -- training ----------------------------------------------------------------------------------
 def train(train_samples: Samples, *, config: TrainConfig | None = None,
           test_samples: Samples | None = None, rng: np.random.Generator | None = None,
-          progress: bool = True, provenance: dict[str, Any] | None = None) -> TrainResult:
+          progress: bool = True, provenance: dict[str, Any] | None = None,
+          init: TrainedModel | None = None) -> TrainResult:
     """Train a learner on ``train_samples`` (split 80/20 into train / validation).
 
     ``test_samples`` (other runs, never trained on) are only evaluated at the end. Returns the
     model, the per-epoch history and train / validation / test ``EvalResult``\\ s, where the
     train numbers are those of the final weights on the whole training split.
+
+    ``init`` (warm start, as DAgger's retraining uses it) starts from that model's weights
+    instead of the Glorot initialisation; its feature set, layer sizes and scenario layout must
+    be those of ``config`` and the samples. The optimizer starts afresh (Adam moments zero,
+    the learning-rate schedule from step 0).
     """
     cfg = config or TrainConfig()
     n_all = len(train_samples)
@@ -215,8 +221,13 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
     threads = torch.get_num_threads()
     torch.set_flush_denormal(True)   # denormal Adam moments slow the loop by about 5 %
     try:
-        network = glorot_init_(BcNetwork(net_cfg),
-                               torch.Generator().manual_seed(_torch_seed(cfg.seed, _INIT_STREAM)))
+        network = BcNetwork(net_cfg)
+        if init is None:
+            glorot_init_(network,
+                         torch.Generator().manual_seed(_torch_seed(cfg.seed, _INIT_STREAM)))
+        else:
+            _check_init(init, net_cfg, spec, train_samples)
+            network.load_state_dict(init.network.state_dict())
         mlp = FlatMlp(net_cfg.sizes)
         mlp.load_linear(network.layers)
         shuffle = torch.Generator().manual_seed(_torch_seed(cfg.seed, _SHUFFLE_STREAM))
@@ -280,6 +291,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         mlp.store_linear(network.layers)
         network.eval()
         prov = {"trainer": "unvail_policy.train", "config": cfg.to_dict(),
+                "init": "glorot" if init is None else "warm start from a trained model",
                 "validation_split": ("rng argument" if rng is not None else
                                      f"unvail_model.rng.stream({cfg.seed}, 0, SPLIT)")
                 + f".permutation({n_all}): the first {n_val} for validation",
@@ -306,17 +318,29 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                        seconds=seconds, steps=iteration, engine=mlp.engine)
 
 
+def _check_init(init: TrainedModel, net_cfg: NetworkConfig, spec: Any,
+                samples: Samples) -> None:
+    theirs = (init.network.config.sizes, init.features.name, init.queue_limit,
+              init.sector_count)
+    mine = (net_cfg.sizes, spec.name, samples.queue_limit, samples.sector_count)
+    if theirs != mine:
+        raise PolicyError(f"cannot warm-start from a model with (layer sizes, features, "
+                          f"queue_limit, sector_count) = {theirs}; the training has {mine}")
+
+
 # -- files -------------------------------------------------------------------------------------
 def save_history(out_dir: str | Path, history: Sequence[dict[str, float]]) -> tuple[Path, Path]:
-    """Write ``history.json`` and ``history.csv`` (columns ``HISTORY_COLUMNS``) atomically."""
+    """Write ``history.json`` and ``history.csv`` (columns ``HISTORY_COLUMNS``, and
+    ``dagger_round`` when the rows have it) atomically."""
     d = Path(out_dir)
     j, c = d / "history.json", d / "history.csv"
     write_atomic(j, (json.dumps(list(history), indent=2) + "\n").encode("utf-8"))
     import io
 
     text = io.StringIO()
-    w = csv.DictWriter(text, fieldnames=HISTORY_COLUMNS, extrasaction="ignore",
-                       lineterminator="\n")
+    columns = HISTORY_COLUMNS + (("dagger_round",) if any("dagger_round" in r for r in history)
+                                 else ())
+    w = csv.DictWriter(text, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for row in history:
         w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
@@ -331,13 +355,21 @@ def _load_all(paths: Sequence[str | Path]) -> Samples:
 def train_from_files(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path], *,
                      features: str, out_dir: str | Path, epochs: int = 40,
                      batch_size: int = 32, seed: int = 0, progress: bool = True,
-                     threads: int = 2, hidden: Sequence[int] = PAPER_HIDDEN) -> TrainResult:
+                     threads: int = 2, hidden: Sequence[int] = PAPER_HIDDEN,
+                     dagger: Any = None, collect: Any = None,
+                     log: Any = None) -> TrainResult:
     """Train on the data sets ``train_paths``, test on ``test_paths``, write a checkpoint.
 
     ``out_dir`` receives ``weights.pt``, ``config.json``, ``history.json``, ``history.csv`` and
     ``metrics.json`` (train / validation / test accuracy, loss and confusion matrix). As an
     entry point it seeds torch (``torch.manual_seed(seed)``) and sets ``threads`` intra-op
     threads for loading and evaluation; the training loop itself runs on one.
+
+    ``dagger`` (a ``unvail_policy.dagger.DaggerConfig`` with ``iterations >= 1``) and
+    ``collect`` (its collector) add DAgger rounds after the behavioural cloning; then the
+    checkpoint is the last round's learner, the history holds every training's epochs (each
+    row's ``dagger_round``: 0 for the behavioural cloning), and ``metrics.json`` and
+    ``dagger.json`` hold the rounds (``DaggerResult.summary``). Returns the last training.
     """
     if not train_paths:
         raise PolicyError("train_from_files needs at least one training data set")
@@ -347,13 +379,45 @@ def train_from_files(train_paths: Sequence[str | Path], test_paths: Sequence[str
     test_set = _load_all(test_paths) if test_paths else None
     cfg = TrainConfig(features=features, epochs=epochs, batch_size=batch_size, seed=seed,
                       hidden=tuple(hidden))
+    files = {"train_files": [str(p) for p in train_paths],
+             "test_files": [str(p) for p in test_paths]}
     result = train(train_set, config=cfg, test_samples=test_set, progress=progress,
-                   provenance={"train_files": [str(p) for p in train_paths],
-                               "test_files": [str(p) for p in test_paths]})
+                   provenance=files)
+    history = list(result.history)
+    summary = None
+    if dagger is not None and dagger.iterations + dagger.measure_final > 0:
+        if collect is None:
+            raise PolicyError("DAgger needs a collector (the learner's closed-loop runs)")
+        from .dagger import dagger as run_dagger
+
+        done = run_dagger(train_set, collect=collect, config=dagger, train_config=cfg,
+                          test_samples=test_set, progress=progress, log=log, initial=result,
+                          runs_of=getattr(collect, "runs_of", None))
+        rounds = [r for r in done.rounds if r.total_samples]
+        history = [{**row, "dagger_round": 0} for row in history]
+        if rounds:
+            result = done.result
+            result.model.provenance.update(files)
+            for rnd, hist in zip(rounds, done.histories, strict=True):
+                epochs_before = len(history)
+                history += [{**row, "epoch": epochs_before + row["epoch"],
+                             "dagger_round": rnd.iteration} for row in hist]
+        summary = done.summary()
+        summary["behavioural_cloning"] = {
+            name: {"accuracy": m.accuracy, "loss": m.loss, "samples": m.samples}
+            for name, m in done.initial.metrics.items()}
+        summary["behavioural_cloning_seconds"] = done.initial.seconds
+        result.model.provenance["dagger"] = summary
     out = Path(out_dir)
     save_checkpoint(out, result.model)
-    save_history(out, result.history)
-    metrics = {"features": features, "seconds": result.seconds, "steps": result.steps,
-               "engine": result.engine, **result.metrics_dict()}
+    save_history(out, history)
+    metrics: dict[str, Any] = {"features": features, "seconds": result.seconds,
+                               "steps": result.steps, "engine": result.engine,
+                               **result.metrics_dict()}
+    if summary is not None:
+        metrics["dagger"] = summary
+        metrics["seconds"] = summary["behavioural_cloning_seconds"] + sum(
+            r["train_seconds"] for r in summary["rounds"])
+        write_atomic(out / "dagger.json", (json.dumps(summary, indent=2) + "\n").encode())
     write_atomic(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode("utf-8"))
     return result

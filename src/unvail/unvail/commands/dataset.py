@@ -8,7 +8,7 @@ from pathlib import Path
 
 from unvail_model.config import scenario_from_file
 
-from ..dataset import convert_bags
+from ..dataset import LABELS, convert_bags
 
 __all__ = ["add_arguments", "run"]
 
@@ -21,6 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--config", type=Path, default=None,
                    help="scenario parameter file, for bags that do not record their scenario")
+    p.add_argument("--label", choices=LABELS, default="recorded",
+                   help="recorded: the decisions in the bags are the labels (default); expert: "
+                        "label every recorded state with the expert's decision (DAgger: bags "
+                        "of a learner's runs); the data set's provenance records which")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
 
 
@@ -28,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_file(args.config) if args.config else None
     start = time.perf_counter()
     samples = convert_bags(args.bags, args.out, force=args.force, scenario=scenario,
-                           progress=not args.quiet)
+                           progress=not args.quiet, label=args.label)
     wall = time.perf_counter() - start
     if not args.quiet:
         sources = samples.provenance["sources"]
@@ -41,4 +45,9 @@ def run(args: argparse.Namespace) -> int:
             if lost:
                 print(f"note: {s['path']}: {lost} record(s) without their pair were skipped "
                       "(an interrupted run?)")
+        lab = samples.provenance.get("label", {})
+        if lab.get("source") == "expert":
+            print(f"labels: the expert's decisions; {lab['relabelled']} of {lab['samples']} "
+                  f"recorded decisions differed (agreement {100 * lab['recorded_agreement']:.2f}"
+                  " %)")
     return 0

@@ -1,9 +1,11 @@
 """``unvail demo``: the whole pipeline on a small embedded default (``make demo``).
 
 Expert runs recorded as bags through the ROS graph -> data set -> training (``full``
-features, the paper's recipe: 40 epochs, batch 32) -> closed-loop evaluation in the graph ->
-figures and report. Sizes: ``unvail.pipeline.DEMO`` (10 training runs and 1 test run of 10
-frames, closed loop over 10 frames per scenario); measured 140 s on 2 cores.
+features, the paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on the
+training runs, recorded as bags with the direct engine, labelled by the expert, retrained;
+docs/dagger.md) -> closed-loop evaluation in the graph -> figures and report. Sizes:
+``unvail.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames, closed loop over 2 runs
+of 10 frames per scenario).
 
 Without ``--out`` it writes into a fresh ``runs/demo/<YYYYmmdd-HHMMSS>/`` (``runs/demo/latest``
 points at it), so it never overwrites anything; with ``--out`` the folder must be empty unless
@@ -57,6 +59,19 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
     p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
     p.add_argument("--no-new-rates", action="store_true",
                    help="evaluate the configured scenario only")
+    p.add_argument("--dagger", type=int, default=None, metavar="N",
+                   help=f"DAgger rounds after behavioural cloning (default "
+                        f"{base.dagger_iterations}; 0: behavioural cloning only)")
+    p.add_argument("--dagger-runs", type=int, default=None, metavar="R",
+                   help=f"learner runs per DAgger round (default {base.dagger_runs})")
+    p.add_argument("--dagger-frames", type=int, default=None, metavar="F",
+                   help="frames per DAgger run (default "
+                        + (str(base.dagger_frames) if base.dagger_frames else "--frames")
+                        + ")")
+    p.add_argument("--dagger-epochs", type=int, default=None, metavar="E",
+                   help=f"epochs per DAgger retraining (default {base.dagger_epochs})")
+    p.add_argument("--dagger-features", choices=("full", "paper"), nargs="+", default=None,
+                   help=f"learners DAgger improves (default {' '.join(base.dagger_features)})")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -75,6 +90,12 @@ def _rel(v: Any) -> str:
 def print_headline(result: Any) -> None:
     """The headline numbers: accuracies, then expert vs learner per scenario, then times."""
     for features, ev in result.evaluations.items():
+        dagger = (result.training.get(features) or {}).get("dagger")
+        if dagger:
+            from .train import print_dagger
+
+            print()
+            print_dagger(dagger)
         print()
         print(format_table(("set", "accuracy", "loss", "samples"),
                            [[k, _pct(t["accuracy"]), f"{t['loss']:.4f}", t["samples"] or ""]
@@ -111,7 +132,11 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
                        frames=args.frames, epochs=args.epochs,
                        features=tuple(args.features) if args.features else None,
                        eval_runs=args.eval_runs, eval_frames=args.eval_frames, seed=args.seed,
-                       new_rates=False if args.no_new_rates else None)
+                       new_rates=False if args.no_new_rates else None,
+                       dagger_iterations=args.dagger, dagger_runs=args.dagger_runs,
+                       dagger_frames=args.dagger_frames, dagger_epochs=args.dagger_epochs,
+                       dagger_features=(tuple(args.dagger_features) if args.dagger_features
+                                        else None))
     config = args.config or default_config()
     out = prepare_out_dir(args.out, default_root=Path("runs") / base.name, force=args.force)
     print(f"unvail {base.name}: {cfg.describe()}")

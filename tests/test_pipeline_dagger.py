@@ -1,0 +1,58 @@
+"""The pipeline with DAgger (tiny, direct engine): rounds recorded as bags, converted with the
+expert's labels, trained on, and reported."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from unvail.cli import main
+from unvail.pipeline import DEMO, REPRODUCE, PipelineError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_configs(folder: Path, events_per_frame: int = 100) -> Path:
+    """The paper and new-rates parameter files with short frames, in ``folder``."""
+    for name in ("paper", "new_rates_1", "new_rates_2"):
+        text = (REPO / "config" / f"{name}.yaml").read_text()
+        text = text.replace("events_per_frame: 1000", f"events_per_frame: {events_per_frame}")
+        (folder / f"{name}.yaml").write_text(text)
+    return folder / "paper.yaml"
+
+
+def test_pipeline_with_dagger_direct(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tiny_configs(tmp_path)
+    out = tmp_path / "demo"
+    code = main(["demo", "--config", str(config), "--out", str(out), "--engine", "direct",
+                 "--eval-engine", "direct", "--train-runs", "2", "--test-runs", "1",
+                 "--frames", "2", "--epochs", "1", "--eval-frames", "2", "--no-new-rates",
+                 "--dagger", "2", "--dagger-runs", "1", "--dagger-frames", "2",
+                 "--dagger-epochs", "1", "--quiet"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "DAgger: the learner of each round" in text
+    # THEN each round's data set (expert labels) is in data/dagger_full/
+    for i in (1, 2, 3):
+        assert (out / "data" / "dagger_full" / f"round_{i}.npz").exists()
+    p = json.loads((out / "pipeline.json").read_text())
+    d = p["training"]["full"]["dagger"]
+    assert [r["iteration"] for r in d["rounds"]] == [1, 2, 3]
+    assert [r["runs"] for r in d["rounds"]] == [[0], [1], [0]]
+    assert p["config"]["dagger_iterations"] == 2
+    # AND the evaluation and the report say what DAgger did
+    m = json.loads((out / "eval_full" / "metrics.json").read_text())
+    assert m["settings"]["training"]["dagger"]["rounds"][0]["samples_added"] == 200
+    report = (out / "report.md").read_text()
+    assert "### DAgger" in report and "closed-loop agreement" in report
+
+
+def test_dagger_options_of_the_embedded_configs() -> None:
+    assert DEMO.dagger_iterations >= 1 and REPRODUCE.dagger_iterations >= 1
+    assert "DAgger round(s)" in REPRODUCE.describe()
+    assert DEMO.replace(dagger_iterations=0).dagger() is None
+    assert DEMO.dagger().iterations == DEMO.dagger_iterations
+    with pytest.raises(PipelineError, match="dagger_runs"):
+        DEMO.replace(dagger_runs=0)
