@@ -40,7 +40,9 @@ def test_pipeline_with_dagger_direct(tmp_path: Path, capsys: pytest.CaptureFixtu
     p = json.loads((out / "pipeline.json").read_text())
     d = p["training"]["full"]["dagger"]
     assert [r["iteration"] for r in d["rounds"]] == [1, 2, 3]
-    assert [r["runs"] for r in d["rounds"]] == [[0], [1], [0]]
+    # AND the learner ran on fresh runs: not the training (0, 1) or test (2) runs, not the
+    # evaluation runs (from 1000), a new one each round
+    assert [r["runs"] for r in d["rounds"]] == [[100], [101], [102]]
     assert p["config"]["dagger_iterations"] == 2
     # AND the evaluation and the report say what DAgger did
     m = json.loads((out / "eval_full" / "metrics.json").read_text())
@@ -56,3 +58,17 @@ def test_dagger_options_of_the_embedded_configs() -> None:
     assert DEMO.dagger().iterations == DEMO.dagger_iterations
     with pytest.raises(PipelineError, match="dagger_runs"):
         DEMO.replace(dagger_runs=0)
+
+
+def test_dagger_learner_runs_are_fresh_and_below_the_evaluation_runs() -> None:
+    from unvail.pipeline import DAGGER_FIRST_RUN, dagger_learner_runs
+
+    # GIVEN 4 rounds of 50 runs (and the final measurement) after 12 expert runs
+    runs = dagger_learner_runs(4, 50, after=12, before=1000)
+    # THEN they start at DAGGER_FIRST_RUN, one run each, 250 of them
+    assert runs == range(DAGGER_FIRST_RUN, DAGGER_FIRST_RUN + 250)
+    # AND they start after the expert's runs when those reach past it
+    assert dagger_learner_runs(1, 2, after=500, before=1000) == range(500, 504)
+    # AND runs that would reach the evaluation runs are refused, naming the fix
+    with pytest.raises(PipelineError, match="reach the evaluation runs from 1000"):
+        dagger_learner_runs(9, 100, after=12, before=1000)

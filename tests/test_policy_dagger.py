@@ -47,7 +47,7 @@ def test_warm_start_continues_from_the_given_weights(demos: tuple[Samples, Sampl
 def test_dagger_loop_aggregates_and_reports_agreement(
         demos: tuple[Samples, Samples], tmp_path: Path) -> None:
     # GIVEN the bag collector on the training runs 0 and 1 (1 run of 2 frames per round)
-    collector = BagCollector(SC, tmp_path / "dagger", runs=1, frames=2, train_runs=[0, 1])
+    collector = BagCollector(SC, tmp_path / "dagger", runs=1, frames=2, learner_runs=[0, 1])
     cfg = DaggerConfig(iterations=2, runs=1, frames=2, epochs=1)
     result = dagger(demos[0], collect=collector, config=cfg,
                     train_config=TrainConfig(epochs=1, batch_size=64),

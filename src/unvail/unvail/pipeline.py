@@ -48,7 +48,7 @@ from .runner import ENGINES, run_scenario
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
            "DAGGER_DEFAULTS",
            "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline", "relative_to_cwd",
-           "BagCollector"]
+           "BagCollector", "DAGGER_FIRST_RUN", "dagger_learner_runs"]
 
 #: What ``run_pipeline`` writes at the top of ``out`` (``--force`` removes exactly these).
 OUTPUTS = ("data", "report.md", "pipeline.json")
@@ -80,7 +80,7 @@ class PipelineConfig:
     new_rates: bool = True            # evaluate the new-rates scenarios too
     telemetry_period: int = 10        # positions / battery in the bags every N events
     dagger_iterations: int = 0        # DAgger rounds after the behavioural cloning
-    dagger_runs: int = 2              # learner runs per round (from the training runs)
+    dagger_runs: int = 2              # learner runs per round (fresh runs, see DAGGER_FIRST_RUN)
     dagger_frames: int = 0            # frames per DAgger run (0: ``frames``)
     dagger_epochs: int = 5            # epochs of each warm-started retraining
     dagger_lr: float | None = None    # their learning rate (None: the recipe's)
@@ -158,11 +158,28 @@ class PipelineConfig:
 
 #: DAgger as the pipelines run it (measured on the paper scale with the direct engine, 5
 #: evaluation runs x 50 frames from run 1000; see docs/dagger.md): 4 rounds, each the learner on
-#: all 10 training runs for their first 3 frames (the start-of-run transient, where the mean
-#: EDT per frame is decided and the expert's demonstrations hold only 10 examples), relabelled
-#: by the expert, then 5 warm-started epochs at learning rate 3e-4 on everything so far.
-DAGGER_DEFAULTS: dict[str, Any] = {"dagger_iterations": 4, "dagger_runs": 10, "dagger_frames": 3,
+#: 50 fresh runs for their first frame (the start-of-run transient, where the mean EDT per frame
+#: is decided and the expert's demonstrations hold only one example per run; the behavioural-
+#: cloning learner agrees with the expert on 58 % of those states), relabelled by the expert,
+#: then 5 warm-started epochs at learning rate 3e-4 on everything so far.
+DAGGER_DEFAULTS: dict[str, Any] = {"dagger_iterations": 4, "dagger_runs": 50, "dagger_frames": 1,
                                    "dagger_epochs": 5, "dagger_lr": 3e-4}
+
+#: The first run index of DAgger's learner runs: after the expert's training and test runs
+#: (0 .. train_runs + test_runs - 1), before the evaluation runs (``DEFAULT_FIRST_RUN``, 1000).
+DAGGER_FIRST_RUN = 100
+
+
+def dagger_learner_runs(rounds: int, runs: int, *, after: int, before: int) -> range:
+    """The run indices of ``rounds`` DAgger collections of ``runs`` runs each (one more for the
+    final measurement), fresh: from ``max(DAGGER_FIRST_RUN, after)``, all below ``before``."""
+    first = max(DAGGER_FIRST_RUN, after)
+    out = range(first, first + (rounds + 1) * runs)
+    if out.stop > before:
+        raise PipelineError(f"DAgger needs runs {out.start}..{out.stop - 1}, which reach the "
+                            f"evaluation runs from {before}; use fewer --dagger-runs or rounds")
+    return out
+
 
 #: ``unvail demo``: sized by measurement: 140 s on the 2-core machine without DAgger (graph
 #: recording 110 000 events at ~1500 events/s with the bag recorder, 40 epochs on 80 000
@@ -232,29 +249,29 @@ def headline(result: PipelineResult) -> dict[str, Any]:
 
 
 class BagCollector:
-    """DAgger's data path: run the current learner in closed loop on training runs, record
-    each run as a bag (direct engine: the graph's bytes, much faster), convert the bags with
-    the expert's labels (``unvail.dataset.samples_from_bags(..., label="expert")``).
+    """DAgger's data path: run the current learner in closed loop, record each run as a bag
+    (direct engine: the graph's bytes, much faster), convert the bags with the expert's labels
+    (``unvail.dataset.samples_from_bags(..., label="expert")``).
 
-    Round ``i`` runs ``runs`` runs of ``frames`` frames, taken in turn from ``train_runs``
-    (the expert's training runs: same arrivals, never the test or evaluation runs). Each
+    Round ``i`` runs ``runs`` runs of ``frames`` frames, taken in turn from ``learner_runs``
+    (fresh runs, ``dagger_learner_runs``; never the test or evaluation runs). Each
     round's data set is kept as ``out_dir/round_<i>.npz``; its bags ``round_<i>_bag_run<r>``
     too when ``keep_bags`` (they take ~1 kB per event), else they are removed once converted.
     """
 
     def __init__(self, scenario: Any, out_dir: Path, *, runs: int, frames: int,
-                 train_runs: Sequence[int], engine: str = "direct", keep_bags: bool = False,
+                 learner_runs: Sequence[int], engine: str = "direct", keep_bags: bool = False,
                  progress: bool = False) -> None:
-        if not train_runs:
-            raise PipelineError("DAgger needs the training runs' indices to run the learner on")
+        if not learner_runs:
+            raise PipelineError("DAgger needs the indices of the runs to run the learner on")
         self.scenario = scenario.replace(runs=1, frames=frames)
         self.out_dir = Path(out_dir)
         self.runs, self.frames = runs, frames
-        self.train_runs = [int(r) for r in train_runs]
+        self.learner_runs = [int(r) for r in learner_runs]
         self.engine, self.keep_bags, self.progress = engine, keep_bags, progress
 
     def runs_of(self, iteration: int) -> list[int]:
-        t = self.train_runs
+        t = self.learner_runs
         return [t[((iteration - 1) * self.runs + j) % len(t)] for j in range(self.runs)]
 
     def __call__(self, model: Any, iteration: int) -> Any:
@@ -413,7 +430,10 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
             if cfg.scenario_seed is not None:
                 sc = sc.replace(seed=cfg.scenario_seed)
             collect = BagCollector(sc, data / f"dagger_{features}", runs=dagger.runs,
-                                   frames=dagger.frames, train_runs=range(cfg.train_runs))
+                                   frames=dagger.frames, learner_runs=dagger_learner_runs(
+                                       dagger.iterations, dagger.runs,
+                                       after=cfg.train_runs + cfg.test_runs,
+                                       before=cfg.eval_first_run))
         tr = train_from_files([data / "train.npz"], [data / "test.npz"], features=features,
                               out_dir=out / f"model_{features}", epochs=cfg.epochs,
                               batch_size=cfg.batch_size, seed=cfg.seed, progress=progress,

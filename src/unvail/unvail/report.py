@@ -311,18 +311,17 @@ def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
     out = ["", f"{h}# DAgger", "",
            f"After the behavioural cloning, {len(trained)} DAgger round(s) (Ross, Gordon & "
            f"Bagnell 2011): each ran the current learner in closed loop on {cfg.get('runs')} "
-           f"training run(s) of {cfg.get('frames')} frames (the expert's training arrivals; "
-           "direct engine, recorded as bags), labelled every state it visited with the "
-           "expert's decision (`unvail dataset --label expert`), added them to all earlier "
-           "data and retrained "
+           f"fresh run(s) of {cfg.get('frames')} frame(s) (neither training, test nor "
+           "evaluation runs; direct engine, recorded as bags), labelled every state it "
+           "visited with the expert's decision (`unvail dataset --label expert`), added "
+           "them to all earlier data and retrained "
            + (f"({cfg.get('epochs')} epochs, warm-started from the previous weights"
               + (f", learning rate {cfg['learning_rate']:g}" if cfg.get("learning_rate")
                  else "") + ")." if cfg.get("warm_start", True) else
               "from scratch with the full recipe.")
            + " Row i's states were visited by the learner of row i − 1 (row 1's by the "
            "behavioural-cloning learner); its agreement is that learner's closed-loop agreement "
-           "with the expert on the states it visited (training runs; the evaluation below uses "
-           "other runs)."
+           "with the expert on the states it visited (the evaluation below uses other runs)."
            + (" The last row measures the final learner and is not trained on." if
               len(rounds) > len(trained) else ""), ""]
     bc = summary.get("behavioural_cloning") or {}

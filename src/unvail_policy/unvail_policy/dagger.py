@@ -43,12 +43,12 @@ class DaggerConfig:
     collector: on-policy runs per round and frames per run; 0 frames: the caller's default).
 
     The defaults are what ``unvail demo`` / ``reproduce`` use (measured: docs/dagger.md): the
-    learner on 10 training runs for their first 3 frames per round, 5 warm-started epochs at
+    learner on 50 fresh runs for their first frame per round, 5 warm-started epochs at
     learning rate 3e-4."""
 
     iterations: int = 4
-    runs: int = 10
-    frames: int = 3
+    runs: int = 50
+    frames: int = 1
     epochs: int = 5
     warm_start: bool = True
     learning_rate: float | None = 3e-4   # warm-start rounds; None: the recipe's

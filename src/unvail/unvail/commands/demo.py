@@ -1,9 +1,9 @@
 """``unvail demo``: the whole pipeline on a small embedded default (``make demo``).
 
 Expert runs recorded as bags through the ROS graph -> data set -> training (``full``
-features, the paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on the
-training runs, recorded as bags with the direct engine, labelled by the expert, retrained;
-docs/dagger.md) -> closed-loop evaluation in the graph -> figures and report. Sizes:
+features, the paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on 50
+fresh runs' first frame, recorded as bags with the direct engine, labelled by the expert,
+retrained; docs/dagger.md) -> closed-loop evaluation in the graph -> figures and report. Sizes:
 ``unvail.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames, closed loop over 2 runs
 of 10 frames per scenario).
 

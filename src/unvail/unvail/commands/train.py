@@ -6,8 +6,8 @@ Writes the checkpoint (``weights.pt``, ``config.json``), ``history.json`` / ``hi
 and ``metrics.json`` into ``--out`` and prints the accuracy / loss table.
 
 ``--dagger N`` adds N DAgger rounds after the behavioural cloning (``unvail_policy.dagger``):
-each round runs the current learner in closed loop on ``--dagger-runs`` of the data set's own
-training runs (same arrivals as the expert's demonstrations; never the test or evaluation
+each round runs the current learner in closed loop on ``--dagger-runs`` fresh runs (run
+indices from 100, after the data set's, below the evaluation runs from 1000; never the test
 runs), records them as bags with the direct engine, converts them with the expert's labels
 (``unvail dataset --label expert``), adds them to everything so far and retrains
 (``--dagger-epochs`` epochs, warm-started). The scenario comes from ``--config`` (default
@@ -65,7 +65,7 @@ def add_dagger_arguments(p: argparse.ArgumentParser, defaults: Any = None) -> No
     p.add_argument("--dagger", type=int, default=None, metavar="N",
                    help=f"DAgger rounds after behavioural cloning (default {d.iterations})")
     p.add_argument("--dagger-runs", type=int, default=None, metavar="R",
-                   help=f"learner runs per DAgger round, from the training runs (default "
+                   help=f"learner runs per DAgger round, fresh runs from index 100 (default "
                         f"{d.runs})")
     p.add_argument("--dagger-frames", type=int, default=None, metavar="F",
                    help="frames per DAgger run (default: "
@@ -128,9 +128,10 @@ def print_training_table(metrics: dict[str, Any], title: str) -> None:
 
 
 def make_collector(train_paths: list[Path], dagger: Any, *, config: Path | None,
-                   out_dir: Path, progress: bool = False, train_runs: Any = None) -> Any:
+                   out_dir: Path, progress: bool = False, learner_runs: Any = None) -> Any:
     """The DAgger collector for learners trained on ``train_paths``: the scenario of
-    ``config`` (checked against the data), the data's runs, bags under ``out_dir``."""
+    ``config`` (checked against the data), fresh learner runs after the data's (below the
+    evaluation runs from 1000), bags under ``out_dir``."""
     from unvail_model.config import scenario_from_file
     from unvail_model.samples import concat_samples, load_samples
 
@@ -149,11 +150,17 @@ def make_collector(train_paths: list[Path], dagger: Any, *, config: Path | None,
         seeds = sorted({p.get("seed") for p in _parts(data.provenance)} - {None})
     if seeds and seeds != [scenario.seed]:
         raise UnvailError(f"the data set was recorded with seed(s) {seeds}, --config has seed "
-                          f"{scenario.seed}; DAgger must replay the training runs' arrivals")
-    runs = list(train_runs) if train_runs is not None else list(data.runs)
+                          f"{scenario.seed}; DAgger must run the data set's scenario")
+    if learner_runs is None:
+        from ..evaluate import DEFAULT_FIRST_RUN
+        from ..pipeline import dagger_learner_runs
+
+        learner_runs = dagger_learner_runs(dagger.iterations, dagger.runs,
+                                           after=max(data.runs, default=-1) + 1,
+                                           before=DEFAULT_FIRST_RUN)
     return BagCollector(scenario, out_dir, runs=dagger.runs,
-                        frames=dagger.frames or frames_per_run(data), train_runs=runs,
-                        progress=progress)
+                        frames=dagger.frames or frames_per_run(data),
+                        learner_runs=list(learner_runs), progress=progress)
 
 
 def _parts(prov: dict[str, Any]) -> list[dict[str, Any]]:
