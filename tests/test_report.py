@@ -72,3 +72,10 @@ def test_report_without_metrics_is_a_clear_error(tmp_path: Path) -> None:
     (tmp_path / "metrics.json").write_text("{not json")
     with pytest.raises(ReportError, match="unreadable"):
         write_report(tmp_path)
+
+
+def test_run_ranges_compress_consecutive_runs() -> None:
+    from unvail.tables import run_ranges
+
+    assert run_ranges([0, 1, 2, 5, *range(100, 150)]) == "0-2, 5, 100-149"
+    assert run_ranges([7]) == "7" and run_ranges([]) == ""

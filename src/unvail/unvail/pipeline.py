@@ -181,11 +181,11 @@ def dagger_learner_runs(rounds: int, runs: int, *, after: int, before: int) -> r
     return out
 
 
-#: ``unvail demo``: sized by measurement: 140 s on the 2-core machine without DAgger (graph
-#: recording 110 000 events at ~1500 events/s with the bag recorder, 40 epochs on 80 000
-#: samples in 37 s, closed loop 60 000 events in 25 s). Fewer training runs cost accuracy fast
-#: (test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 % with 10, measured with the direct
-#: engine's samples). DAgger and a second closed-loop run per scenario add about a minute.
+#: ``unvail demo``: sized by measurement: 246 s on the 2-core machine in a fresh clone (graph
+#: recording 110 000 events with the bag recorder 42 s, training 175 s of which 40 epochs on
+#: 80 000 samples ~40 s and 4 DAgger rounds ~120 s, closed loop 120 000 events in 24 s). Fewer
+#: training runs cost accuracy fast (test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 %
+#: with 10, measured with the direct engine's samples).
 DEMO = PipelineConfig(
     name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=2, eval_frames=10,
     features=("full",), **DAGGER_DEFAULTS, note="demo scale")

@@ -20,6 +20,8 @@ from typing import Any
 
 from unvail_model.errors import UnvailError
 
+from .tables import run_ranges
+
 __all__ = [
     "PAPER_RESULTS",
     "TARGETS",
@@ -330,7 +332,7 @@ def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
              _pct((bc.get("test") or {}).get("accuracy")), "behavioural cloning"]]
     for r in rounds:
         test = (r.get("metrics") or {}).get("test") or {}
-        rows.append([r["iteration"], ", ".join(str(x) for x in r.get("runs") or []) or "–",
+        rows.append([r["iteration"], run_ranges(r.get("runs") or []) or "–",
                      r["samples_added"], _pct(r.get("agreement")),
                      r.get("total_samples") or "–", _pct(test.get("accuracy")),
                      f"{r['relabelled']} relabelled" + ("" if r.get("total_samples")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["format_table"]
+__all__ = ["format_table", "run_ranges"]
 
 
 def _cell(v: Any, digits: int) -> str:
@@ -23,3 +23,17 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], digits: 
     out += [line, "  ".join("-" * w for w in widths)]
     out += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
     return "\n".join(out)
+
+
+def run_ranges(runs: Sequence[int]) -> str:
+    """Run indices as ranges: ``[0, 1, 2, 5, 100, ..., 149]`` -> ``"0-2, 5, 100-149"``."""
+    out: list[str] = []
+    start = prev = None
+    for r in [*runs, None]:
+        if r is not None and prev is not None and r == prev + 1:
+            prev = r
+            continue
+        if start is not None:
+            out.append(str(start) if start == prev else f"{start}-{prev}")
+        start = prev = r
+    return ", ".join(out)

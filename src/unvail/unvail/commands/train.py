@@ -28,7 +28,7 @@ from typing import Any
 
 from unvail_model.errors import UnvailError
 
-from ..tables import format_table
+from ..tables import format_table, run_ranges
 
 __all__ = ["add_arguments", "run", "print_training_table", "check_out_dir"]
 
@@ -175,15 +175,15 @@ def print_dagger(summary: dict[str, Any]) -> None:
     rows = []
     for r in summary["rounds"]:
         test = (r.get("metrics") or {}).get("test") or {}
-        rows.append([r["iteration"], ",".join(str(x) for x in r["runs"]), r["samples_added"],
+        rows.append([r["iteration"], run_ranges(r["runs"]), r["samples_added"],
                      "" if r["agreement"] is None else f"{100 * r['agreement']:.2f} %",
                      r["total_samples"] or "(not trained)",
                      f"{100 * test['accuracy']:.2f} %" if test else "",
                      f"{r['collect_seconds'] + r['train_seconds']:.1f}"])
     print(format_table(("round", "runs", "states", "agreement", "trained on", "test acc",
                         "seconds"), rows,
-                       title="DAgger: the learner of each round in closed loop on training "
-                             "runs (agreement = its UE equals the expert's)"))
+                       title="DAgger: the learner of each round in closed loop on fresh runs "
+                             "(agreement = its UE equals the expert's)"))
 
 
 def run(args: argparse.Namespace) -> int:
