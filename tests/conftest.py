@@ -70,6 +70,17 @@ def repo_root() -> Path:
 
 
 @pytest.fixture
+def tiny_config(tmp_path: Path, repo_root: Path) -> Path:
+    """The paper and new-rates parameter files with frames of 100 events, in ``tmp_path``;
+    returns the paper's."""
+    for name in ("paper", "new_rates_1", "new_rates_2"):
+        text = (repo_root / "config" / f"{name}.yaml").read_text()
+        text = text.replace("events_per_frame: 1000", "events_per_frame: 100")
+        (tmp_path / f"{name}.yaml").write_text(text)
+    return tmp_path / "paper.yaml"
+
+
+@pytest.fixture
 def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
     """Give this test its own ROS_DOMAIN_ID (set in os.environ until the test ends).
 

@@ -12,23 +12,12 @@ import pytest
 from unvail.cli import main
 from unvail.pipeline import DEMO, REPRODUCE, PipelineConfig, PipelineError, prepare_out_dir
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def tiny_configs(folder: Path, events_per_frame: int = 100) -> Path:
-    """The paper and new-rates parameter files with short frames, in ``folder``."""
-    for name in ("paper", "new_rates_1", "new_rates_2"):
-        text = (REPO / "config" / f"{name}.yaml").read_text()
-        text = text.replace("events_per_frame: 1000", f"events_per_frame: {events_per_frame}")
-        (folder / f"{name}.yaml").write_text(text)
-    return folder / "paper.yaml"
-
 
 @pytest.mark.ros
-def test_demo_end_to_end_through_the_graph(tmp_path: Path, ros_domain_id: int,
+def test_demo_end_to_end_through_the_graph(tmp_path: Path, tiny_config: Path, ros_domain_id: int,
                                            capfd: pytest.CaptureFixture[str]) -> None:
     # GIVEN tiny scenarios (100 events per frame)
-    config = tiny_configs(tmp_path)
+    config = tiny_config
     out = tmp_path / "demo"
     # WHEN the demo runs: 2 training runs + 1 test run of 2 frames recorded through the graph,
     # 1 epoch, closed loop (1 run of 2 frames per scenario) in the graph
@@ -106,10 +95,10 @@ def test_pipeline_configs() -> None:
         DEMO.replace(record_engine="fast")
 
 
-def test_reproduce_both_feature_sets_direct(tmp_path: Path,
+def test_reproduce_both_feature_sets_direct(tmp_path: Path, tiny_config: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     # GIVEN reproduce's pipeline, shrunk, in the direct engine (the same bags and metrics)
-    config = tiny_configs(tmp_path)
+    config = tiny_config
     out = tmp_path / "rep"
     code = main(["reproduce", "--config", str(config), "--out", str(out), "--engine", "direct",
                  "--eval-engine", "direct", "--train-runs", "1", "--test-runs", "1",

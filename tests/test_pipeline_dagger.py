@@ -11,20 +11,10 @@ import pytest
 from unvail.cli import main
 from unvail.pipeline import DEMO, REPRODUCE, PipelineError
 
-REPO = Path(__file__).resolve().parents[1]
 
-
-def tiny_configs(folder: Path, events_per_frame: int = 100) -> Path:
-    """The paper and new-rates parameter files with short frames, in ``folder``."""
-    for name in ("paper", "new_rates_1", "new_rates_2"):
-        text = (REPO / "config" / f"{name}.yaml").read_text()
-        text = text.replace("events_per_frame: 1000", f"events_per_frame: {events_per_frame}")
-        (folder / f"{name}.yaml").write_text(text)
-    return folder / "paper.yaml"
-
-
-def test_pipeline_with_dagger_direct(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    config = tiny_configs(tmp_path)
+def test_pipeline_with_dagger_direct(tmp_path: Path, tiny_config: Path,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    config = tiny_config
     out = tmp_path / "demo"
     code = main(["demo", "--config", str(config), "--out", str(out), "--engine", "direct",
                  "--eval-engine", "direct", "--train-runs", "2", "--test-runs", "1",

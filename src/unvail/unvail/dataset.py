@@ -878,7 +878,7 @@ def relabel_with_expert(samples: Samples, scenario: ScenarioConfig) -> Samples:
     and how many recorded decisions were the expert's already (``recorded_agreement``: the
     closed-loop agreement of the policy that made the bags, on the states it visited).
     """
-    from unvail_model.orbit import HOVER, MOVE_CCW, MOVE_CW
+    from unvail_model.orbit import movement_rule_batch
 
     if samples.queue_limit != scenario.queue_limit:
         raise BagContentError(f"the samples have queue_limit {samples.queue_limit}, the "
@@ -888,14 +888,8 @@ def relabel_with_expert(samples: Samples, scenario: ScenarioConfig) -> Samples:
                        overflow_margin=scenario.overflow_margin,
                        service_threshold=scenario.service_threshold)
     n = len(samples)
-    uav = samples.uav_sector.astype(np.int16)
-    target = samples.ue_sectors[np.arange(n), ue].astype(np.int16)
-    sc = samples.sector_count
-    ccw = (target - uav) % sc
-    cw = sc - ccw
-    tie = np.where(uav < target, MOVE_CCW, MOVE_CW)
-    move = np.where(ccw < cw, MOVE_CCW, np.where(cw < ccw, MOVE_CW, tie))
-    move = np.where(uav == target, HOVER, move).astype(np.int8)
+    move = movement_rule_batch(samples.uav_sector, samples.ue_sectors[np.arange(n), ue],
+                               samples.sector_count)
     same_ue = int(np.count_nonzero(ue == samples.ue))
     prov = dict(samples.provenance)
     prov["label"] = {
@@ -914,4 +908,4 @@ def relabel_with_expert(samples: Samples, scenario: ScenarioConfig) -> Samples:
               ("queue_lengths", "active_ue", "uav_sector", "ue_sectors", "run", "frame",
                "event")}
     return Samples(**fields, ue=ue, move=move, queue_limit=samples.queue_limit,
-                   sector_count=sc, provenance=prov)
+                   sector_count=samples.sector_count, provenance=prov)

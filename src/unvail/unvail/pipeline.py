@@ -44,6 +44,7 @@ from .evaluate import (
     write_evaluation,
 )
 from .runner import ENGINES, run_scenario
+from .tables import run_stretches
 
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
            "DAGGER_DEFAULTS",
@@ -255,8 +256,9 @@ class BagCollector:
 
     Round ``i`` runs ``runs`` runs of ``frames`` frames, taken in turn from ``learner_runs``
     (fresh runs, ``dagger_learner_runs``; never the test or evaluation runs). Each
-    round's data set is kept as ``out_dir/round_<i>.npz``; its bags ``round_<i>_bag_run<r>``
-    too when ``keep_bags`` (they take ~1 kB per event), else they are removed once converted.
+    round's data set is kept as ``out_dir/round_<i>.npz``; its bags
+    ``round_<i>_bag_runs<first>-<last>`` (one per stretch of consecutive runs) too when
+    ``keep_bags`` (they take ~1 kB per event), else they are removed once converted.
     """
 
     def __init__(self, scenario: Any, out_dir: Path, *, runs: int, frames: int,
@@ -264,7 +266,7 @@ class BagCollector:
                  progress: bool = False) -> None:
         if not learner_runs:
             raise PipelineError("DAgger needs the indices of the runs to run the learner on")
-        self.scenario = scenario.replace(runs=1, frames=frames)
+        self.scenario = scenario.replace(frames=frames)
         self.out_dir = Path(out_dir)
         self.runs, self.frames = runs, frames
         self.learner_runs = [int(r) for r in learner_runs]
@@ -281,14 +283,16 @@ class BagCollector:
         from .dataset import samples_from_bags
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        policy = BcPolicy(model, source=f"DAgger round {iteration} learner")
         bags = []
-        for run in self.runs_of(iteration):
-            bag = self.out_dir / f"round_{iteration}_bag_run{run}"
+        # One bag per stretch of consecutive runs: opening and closing a bag costs ~0.3 s
+        # (metadata.yaml), more than a one-frame run itself.
+        for first, count in run_stretches(self.runs_of(iteration)):
+            bag = self.out_dir / f"round_{iteration}_bag_runs{first}-{first + count - 1}"
             if bag.exists():
                 shutil.rmtree(bag)
-            policy = BcPolicy(model, source=f"DAgger round {iteration} learner")
-            result = run_scenario(self.scenario, engine=self.engine, policy=policy,
-                                  first_run=run, bag=bag, telemetry_period=0,
+            result = run_scenario(self.scenario.replace(runs=count), engine=self.engine,
+                                  policy=policy, first_run=first, bag=bag, telemetry_period=0,
                                   progress=self.progress, isolated=self.engine == "graph")
             if result.interrupted:
                 raise KeyboardInterrupt

@@ -30,12 +30,6 @@ __all__ = ["EmulationResult", "run_scenario", "ENGINES", "RunnerError"]
 
 ENGINES = ("graph", "direct")
 
-#: In the in-process graph the BS sets the UAV's and the UEs' clocks (all with ``use_sim_time``)
-#: as it publishes ``/clock`` (``unvail_ros.sim_time.ClockSetter.drive``), instead of one raw
-#: subscription each: no ``/clock`` delivery per event at all (six before; README, "Speed").
-#: A recorder keeps its own subscription and records ``/clock``.
-DRIVE_CLOCKS = True
-
 
 class RunnerError(UnvailError):
     """The emulation could not run (bad engine, graph never became ready, ...)."""
@@ -315,8 +309,10 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
                       parameter_overrides=_parameters(scenario, ue_id=i))
                for i in range(scenario.ue_count)]
         nodes += [bs, uav, *ues]
-        if DRIVE_CLOCKS:
-            bs.drive_clocks([uav, *ues])
+        # The UAV and UEs (all with use_sim_time) share the BS's clock, set as it publishes
+        # /clock, instead of one raw subscription each: no /clock delivery per event (README,
+        # "Speed"). A recorder keeps its own subscription and records /clock.
+        bs.drive_clocks([uav, *ues])
         if result.trace is not None:
             bs.trace = result.trace
         bs.on_frame = frame_done

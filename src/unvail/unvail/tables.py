@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["format_table", "run_ranges"]
+__all__ = ["format_table", "run_ranges", "run_stretches"]
 
 
 def _cell(v: Any, digits: int) -> str:
@@ -25,15 +25,17 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], digits: 
     return "\n".join(out)
 
 
+def run_stretches(runs: Sequence[int]) -> list[tuple[int, int]]:
+    """``runs`` as ``(first, count)`` stretches of consecutive indices, in order."""
+    out: list[tuple[int, int]] = []
+    for r in runs:
+        if out and out[-1][0] + out[-1][1] == r:
+            out[-1] = (out[-1][0], out[-1][1] + 1)
+        else:
+            out.append((r, 1))
+    return out
+
+
 def run_ranges(runs: Sequence[int]) -> str:
     """Run indices as ranges: ``[0, 1, 2, 5, 100, ..., 149]`` -> ``"0-2, 5, 100-149"``."""
-    out: list[str] = []
-    start = prev = None
-    for r in [*runs, None]:
-        if r is not None and prev is not None and r == prev + 1:
-            prev = r
-            continue
-        if start is not None:
-            out.append(str(start) if start == prev else f"{start}-{prev}")
-        start = prev = r
-    return ", ".join(out)
+    return ", ".join(str(a) if n == 1 else f"{a}-{a + n - 1}" for a, n in run_stretches(runs))

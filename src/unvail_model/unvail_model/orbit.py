@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 __all__ = [
     "MOVE_CCW",
     "MOVE_CW",
@@ -18,6 +20,7 @@ __all__ = [
     "apply_move",
     "sector_distance",
     "distance_penalty",
+    "movement_rule_batch",
     "movement_rule",
     "sector_centre_angle",
     "orbit_position",
@@ -61,6 +64,18 @@ def movement_rule(uav_sector: int, ue_sector: int, sector_count: int = 36) -> in
     if cw_steps < ccw_steps:
         return MOVE_CW
     return MOVE_CCW if uav_sector < ue_sector else MOVE_CW
+
+
+def movement_rule_batch(uav_sector: np.ndarray, ue_sector: np.ndarray,
+                        sector_count: int) -> np.ndarray:
+    """``movement_rule`` for arrays (int8 moves)."""
+    uav = uav_sector.astype(np.int16)
+    ue = ue_sector.astype(np.int16)
+    ccw = (ue - uav) % sector_count
+    cw = sector_count - ccw
+    tie = np.where(uav < ue, MOVE_CCW, MOVE_CW)
+    move = np.where(ccw < cw, MOVE_CCW, np.where(cw < ccw, MOVE_CW, tie))
+    return np.where(uav == ue, HOVER, move).astype(np.int8)
 
 
 def sector_centre_angle(sector: int, sector_count: int = 36) -> float:

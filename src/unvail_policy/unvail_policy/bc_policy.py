@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from unvail_model.config import ScenarioConfig
-from unvail_model.orbit import HOVER, MOVE_CCW, MOVE_CW, movement_rule
+from unvail_model.orbit import movement_rule, movement_rule_batch
 from unvail_model.policy import Observation
 from unvail_model.samples import Samples
 
@@ -23,18 +23,6 @@ from .checkpoint import TrainedModel, load_checkpoint
 from .errors import PolicyError
 
 __all__ = ["BcPolicy", "movement_rule_batch"]
-
-
-def movement_rule_batch(uav_sector: np.ndarray, ue_sector: np.ndarray,
-                        sector_count: int) -> np.ndarray:
-    """``unvail_model.orbit.movement_rule`` for arrays (int8 moves)."""
-    uav = uav_sector.astype(np.int16)
-    ue = ue_sector.astype(np.int16)
-    ccw = (ue - uav) % sector_count
-    cw = sector_count - ccw
-    tie = np.where(uav < ue, MOVE_CCW, MOVE_CW)
-    move = np.where(ccw < cw, MOVE_CCW, np.where(cw < ccw, MOVE_CW, tie))
-    return np.where(uav == ue, HOVER, move).astype(np.int8)
 
 
 class BcPolicy:

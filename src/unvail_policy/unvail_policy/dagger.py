@@ -8,9 +8,9 @@ with the expert's decision, so the learner is trained on the distribution it ind
 
 This module is the loop only; where the on-policy states come from is the caller's
 ``collect(model, iteration)``, which must return ``Samples`` of the learner's closed-loop runs
-*labelled by the expert* (``unvail.dagger`` records bags with the direct engine and converts
-them with ``label="expert"``). Its provenance's ``label`` entry supplies the closed-loop
-agreement per round (how often the learner's recorded decision was the expert's).
+*labelled by the expert* (``unvail.pipeline.BagCollector`` records bags with the direct engine
+and converts them with ``label="expert"``). Its provenance's ``label`` entry supplies the
+closed-loop agreement per round (how often the learner's recorded decision was the expert's).
 
 Each round retrains on every sample so far (the expert's demonstrations and all on-policy
 samples): either warm-started from the previous round's weights for ``epochs`` epochs (fresh
