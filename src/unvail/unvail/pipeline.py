@@ -182,9 +182,9 @@ def dagger_learner_runs(rounds: int, runs: int, *, after: int, before: int) -> r
     return out
 
 
-#: ``unvail demo``: sized by measurement: 246 s on the 2-core machine in a fresh clone (graph
-#: recording 110 000 events with the bag recorder 42 s, training 175 s of which 40 epochs on
-#: 80 000 samples ~40 s and 4 DAgger rounds ~120 s, closed loop 120 000 events in 24 s). Fewer
+#: ``unvail demo``: sized by measurement: 163 s on the 2-core machine in a fresh clone (graph
+#: recording 110 000 events with the bag recorder 41 s, training 94 s of which 40 epochs on
+#: 80 000 samples ~40 s and 4 DAgger rounds ~50 s, closed loop 120 000 events in 24 s). Fewer
 #: training runs cost accuracy fast (test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 %
 #: with 10, measured with the direct engine's samples).
 DEMO = PipelineConfig(
