@@ -36,14 +36,19 @@ def test_pipeline_with_dagger_direct(tmp_path: Path, tiny_config: Path,
     assert p["config"]["dagger_iterations"] == 2
     # AND the evaluation and the report say what DAgger did
     m = json.loads((out / "eval_full" / "metrics.json").read_text())
-    assert m["settings"]["training"]["dagger"]["rounds"][0]["samples_added"] == 200
+    # (200 visited states and, by default, one perturbed copy of each)
+    first = m["settings"]["training"]["dagger"]["rounds"][0]
+    assert (first["states_visited"], first["samples_added"]) == (200, 400)
     report = (out / "report.md").read_text()
     assert "### DAgger" in report and "closed-loop agreement" in report
+    assert "1 perturbed copy of each" in report and "| perturbed copies |" in report
 
 
 def test_dagger_options_of_the_embedded_configs() -> None:
     assert DEMO.dagger_iterations >= 1 and REPRODUCE.dagger_iterations >= 1
     assert "DAgger round(s)" in REPRODUCE.describe()
+    assert "(+ 1 perturbed copy per state)" in REPRODUCE.describe()
+    assert DEMO.dagger().augment == REPRODUCE.dagger().augment == 1
     assert DEMO.replace(dagger_iterations=0).dagger() is None
     assert DEMO.dagger().iterations == DEMO.dagger_iterations
     with pytest.raises(PipelineError, match="dagger_runs"):

@@ -52,12 +52,13 @@ def test_round_trip_is_exact(saved: Path, model: TrainedModel, states: Samples) 
 def test_config_json_describes_the_model(saved: Path) -> None:
     cfg = json.loads((saved / "config.json").read_text())
     assert cfg["network"]["hidden"] == [40, 80, 160, 80]
-    assert cfg["features"]["name"] == "full" and cfg["features"]["dim"] == 10
-    assert cfg["features"]["layout"][5] == "active_ue[0]"
+    assert cfg["features"]["name"] == "full" and cfg["features"]["dim"] == 1005
+    assert cfg["features"]["layout"][1000] == "active_ue[0]"
     assert set(cfg["normalisation"]) == {"queue_lengths", "active_ue"}
-    assert cfg["normalisation"]["queue_lengths"]["offset"] == 100.0
+    assert cfg["normalisation"]["queue_lengths"]["code"] == "thermometer"
+    assert cfg["normalisation"]["queue_lengths"]["levels"] == [1, 200]
     assert (cfg["ue_count"], cfg["queue_limit"], cfg["sector_count"]) == (5, 200, 36)
-    assert cfg["format_version"] == 1
+    assert cfg["format_version"] == 2
     assert cfg["provenance"]["config"]["epochs"] == 1
 
 
@@ -122,9 +123,22 @@ def test_scale_and_feature_mismatch(saved: Path) -> None:
 
 def test_other_feature_encoding(saved: Path) -> None:
     cfg = json.loads((saved / "config.json").read_text())
-    cfg["normalisation"]["queue_lengths"]["offset"] = 0.0    # e.g. from an older version
+    cfg["normalisation"]["queue_lengths"]["levels"] = [0, 200]    # e.g. another version
     (saved / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="feature normalisation"):
+        load_checkpoint(saved)
+
+
+def test_checkpoint_of_the_earlier_full_features(saved: Path) -> None:
+    """A format-1 ``full`` checkpoint (10 inputs: centred queue lengths and the one-hot)."""
+    cfg = json.loads((saved / "config.json").read_text())
+    cfg["format_version"] = 1
+    cfg["features"]["layout"] = ([f"queue_length[{i}]" for i in range(5)]
+                                 + [f"active_ue[{i}]" for i in range(5)])
+    cfg["features"]["dim"] = 10
+    (saved / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match=r"'full' inputs \(10 columns\) are not this "
+                                              r"version's \(1005 columns.*retrain"):
         load_checkpoint(saved)
 
 

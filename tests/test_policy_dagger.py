@@ -110,3 +110,45 @@ def test_train_cli_with_dagger(tmp_path: Path, capsys: pytest.CaptureFixture[str
     code = main(["train", str(tmp_path / "train.npz"), "--out", str(tmp_path / "m2"),
                  "--epochs", "1", "--config", str(other), "--dagger", "1", "--quiet"])
     assert code == 2 and "seed" in capsys.readouterr().err
+
+
+def test_perturbed_states_are_labelled_by_the_expert(demos: tuple[Samples, Samples]) -> None:
+    from unvail.dataset import perturbed_states
+    from unvail_model import rng as rngs
+    from unvail_model.expert import expert_ue
+    from unvail_model.orbit import movement_rule
+
+    base = demos[0]
+    a = perturbed_states(base, SC, copies=2, rng=rngs.stream(0, 0, rngs.PERTURB))
+    b = perturbed_states(base, SC, copies=2, rng=rngs.stream(0, 0, rngs.PERTURB))
+    # deterministic given the stream; two copies of every state, in range
+    assert len(a) == 2 * len(base)
+    assert np.array_equal(a.queue_lengths, b.queue_lengths) and np.array_equal(a.ue, b.ue)
+    assert a.queue_lengths.min() >= 0 and a.queue_lengths.max() <= SC.queue_limit
+    moved = np.abs(a.queue_lengths.astype(int) - np.tile(base.queue_lengths, (2, 1)))
+    assert moved.max() > 10 and (moved <= 2).mean() > 0.3     # near steps and far ones
+    assert set(np.unique(a.active_ue)) == {-1, 0, 1, 2, 3, 4}
+    # every label is the expert's decision on the perturbed state, the move its movement rule
+    for i in range(0, len(a), 37):
+        q = tuple(int(v) for v in a.queue_lengths[i])
+        k = expert_ue(q, int(a.active_ue[i]), SC.queue_limit, SC.overflow_margin,
+                      SC.service_threshold)
+        assert a.ue[i] == k
+        assert a.move[i] == movement_rule(int(a.uav_sector[i]), int(a.ue_sectors[i, k]), 36)
+    assert len(perturbed_states(base, SC, copies=0, rng=rngs.stream(0, 0, 1))) == 0
+
+
+def test_collector_adds_perturbed_copies(demos: tuple[Samples, Samples], tmp_path: Path) -> None:
+    collector = BagCollector(SC, tmp_path / "dagger", runs=1, frames=2, learner_runs=[0, 1],
+                             augment=1)
+    result = dagger(demos[0], collect=collector,
+                    config=DaggerConfig(iterations=1, runs=1, frames=2, epochs=1, augment=1),
+                    train_config=TrainConfig(epochs=1, batch_size=64), progress=False)
+    first = result.rounds[0]
+    # the round's agreement is the visited states'; the copies are trained on besides them
+    assert first.states_visited == 200 and first.samples_added == 400
+    assert first.relabelled == round((1 - first.agreement) * 200)
+    assert first.total_samples == len(demos[0]) + 400
+    s = load_samples(tmp_path / "dagger" / "round_1.npz")
+    assert s.provenance["perturbed_copies"] == {"copies": 1, "samples": 200}
+    assert s.provenance["label"]["samples"] == 200

@@ -58,6 +58,7 @@ __all__ = [
     "LABELS",
     "expert_labels",
     "relabel_with_expert",
+    "perturbed_states",
 ]
 
 #: What a sample's action (``ue``, ``move``) can be: ``recorded``, the decision in the bag
@@ -909,3 +910,47 @@ def relabel_with_expert(samples: Samples, scenario: ScenarioConfig) -> Samples:
                "event")}
     return Samples(**fields, ue=ue, move=move, queue_limit=samples.queue_limit,
                    sector_count=samples.sector_count, provenance=prov)
+
+
+def perturbed_states(samples: Samples, scenario: ScenarioConfig, *, copies: int,
+                     rng: np.random.Generator, sigmas: tuple[float, ...] = (2.0, 15.0),
+                     keep_active: float = 0.5, no_active: float = 0.5) -> Samples:
+    """``copies`` perturbed copies of every state of ``samples``, labelled by the expert.
+
+    DAgger's expert queries, widened: around each state the learner visited, states it may
+    visit next. Each copy moves every queue length by a rounded normal step (standard deviation
+    drawn per copy from ``sigmas``, in packets: 2 probes the thresholds and ties next to the
+    state, 15 the neighbourhood), clipped to ``0 .. queue_limit``. It keeps the active UE with
+    probability ``keep_active``; otherwise the active UE becomes "none" (a run's first event,
+    when the expert serves the longest queue whatever the thresholds) with probability
+    ``no_active``, else a UE drawn uniformly. The first event is one decision per run, so the
+    learner's own runs show it rarely, but it sets the course of the whole first frame.
+    Sectors, run, frame and event stay those of the original state; the UE and the move are
+    the expert's (``relabel_with_expert``). Deterministic given ``rng``.
+    """
+    if copies < 0:
+        raise ValueError(f"copies = {copies}; need a count >= 0")
+    n, ue_count = samples.queue_lengths.shape
+    if copies == 0 or n == 0:
+        return samples.select(np.zeros(0, dtype=np.intp))
+    reps = np.tile(np.arange(n), copies)
+    q0 = samples.queue_lengths[reps].astype(np.int64)
+    sigma = np.asarray(sigmas, dtype=np.float64)[rng.integers(0, len(sigmas), len(reps))]
+    q = np.clip(np.rint(q0 + rng.standard_normal(q0.shape) * sigma[:, None]), 0,
+                samples.queue_limit).astype(samples.queue_lengths.dtype)
+    active = samples.active_ue[reps].astype(np.int64)
+    redraw = rng.random(len(reps)) >= keep_active
+    drawn = rng.integers(0, ue_count, int(redraw.sum()))
+    drawn[rng.random(len(drawn)) < no_active] = -1
+    active[redraw] = drawn
+    fields = {name: getattr(samples, name)[reps] for name in
+              ("uav_sector", "ue_sectors", "ue", "move", "run", "frame", "event")}
+    prov = {"source": "perturbed states", "of": samples.provenance.get("source"),
+            "copies": copies, "sigmas": list(sigmas), "keep_active": keep_active,
+            "no_active": no_active,
+            "what": "unvail.dataset.perturbed_states: queue lengths + rounded normal steps, "
+                    "active UE kept or redrawn, labelled by the expert"}
+    perturbed = Samples(queue_lengths=q, active_ue=active.astype(samples.active_ue.dtype),
+                        **fields, queue_limit=samples.queue_limit,
+                        sector_count=samples.sector_count, provenance=prov)
+    return relabel_with_expert(perturbed, scenario)

@@ -85,6 +85,7 @@ class PipelineConfig:
     dagger_frames: int = 0            # frames per DAgger run (0: ``frames``)
     dagger_epochs: int = 5            # epochs of each warm-started retraining
     dagger_lr: float | None = None    # their learning rate (None: the recipe's)
+    dagger_augment: int = 0           # perturbed, expert-labelled copies per visited state
     dagger_features: tuple[str, ...] = ("full",)   # the learners DAgger improves
     note: str = ""
 
@@ -95,7 +96,7 @@ class PipelineConfig:
             if not isinstance(v, int) or v < 1:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
                                     "integer >= 1")
-        for name in ("dagger_iterations", "dagger_frames"):
+        for name in ("dagger_iterations", "dagger_frames", "dagger_augment"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
@@ -130,14 +131,19 @@ class PipelineConfig:
 
         return DaggerConfig(iterations=self.dagger_iterations, runs=self.dagger_runs,
                             frames=self.dagger_frames or self.frames,
-                            epochs=self.dagger_epochs, learning_rate=self.dagger_lr)
+                            epochs=self.dagger_epochs, learning_rate=self.dagger_lr,
+                            augment=self.dagger_augment)
 
     def describe(self) -> str:
         """One sentence: the sizes, next to the paper's."""
         dagger = (f"; then, for {', '.join(self.dagger_features)}, {self.dagger_iterations} "
                   f"DAgger round(s) of {self.dagger_runs} learner run(s) x "
-                  f"{self.dagger_frames or self.frames} frames, {self.dagger_epochs} epochs "
-                  "each" if self.dagger_iterations and self.dagger_features else "")
+                  f"{self.dagger_frames or self.frames} frames"
+                  + (f" (+ {self.dagger_augment} perturbed cop"
+                     + ("y" if self.dagger_augment == 1 else "ies") + " per state)"
+                     if self.dagger_augment else "")
+                  + f", {self.dagger_epochs} epochs each"
+                  if self.dagger_iterations and self.dagger_features else "")
         return (f"{self.note}: {self.train_runs} expert training run(s) and {self.test_runs} "
                 f"test run(s) of {self.frames} frames (the paper: 10 runs of 50 frames x 1000 "
                 f"events); training with the paper's recipe, {self.epochs} epochs (the "
@@ -157,14 +163,14 @@ class PipelineConfig:
                 * self.eval_frames * per_frame}
 
 
-#: DAgger as the pipelines run it (measured on the paper scale with the direct engine, 5
+#: DAgger as the pipelines run it (measured on the paper scale with the direct engine, 10
 #: evaluation runs x 50 frames from run 1000; see docs/dagger.md): 4 rounds, each the learner on
 #: 50 fresh runs for their first frame (the start-of-run transient, where the mean EDT per frame
-#: is decided and the expert's demonstrations hold only one example per run; the behavioural-
-#: cloning learner agrees with the expert on 58 % of those states), relabelled by the expert,
+#: is decided and the expert's demonstrations hold only one example per run), its states and
+#: one perturbed copy of each (``unvail.dataset.perturbed_states``) labelled by the expert,
 #: then 5 warm-started epochs at learning rate 3e-4 on everything so far.
 DAGGER_DEFAULTS: dict[str, Any] = {"dagger_iterations": 4, "dagger_runs": 50, "dagger_frames": 1,
-                                   "dagger_epochs": 5, "dagger_lr": 3e-4}
+                                   "dagger_epochs": 5, "dagger_lr": 3e-4, "dagger_augment": 1}
 
 #: The first run index of DAgger's learner runs: after the expert's training and test runs
 #: (0 .. train_runs + test_runs - 1), before the evaluation runs (``DEFAULT_FIRST_RUN``, 1000).
@@ -263,7 +269,7 @@ class BagCollector:
 
     def __init__(self, scenario: Any, out_dir: Path, *, runs: int, frames: int,
                  learner_runs: Sequence[int], engine: str = "direct", keep_bags: bool = False,
-                 progress: bool = False) -> None:
+                 progress: bool = False, augment: int = 0) -> None:
         if not learner_runs:
             raise PipelineError("DAgger needs the indices of the runs to run the learner on")
         self.scenario = scenario.replace(frames=frames)
@@ -271,6 +277,7 @@ class BagCollector:
         self.runs, self.frames = runs, frames
         self.learner_runs = [int(r) for r in learner_runs]
         self.engine, self.keep_bags, self.progress = engine, keep_bags, progress
+        self.augment = int(augment)
 
     def runs_of(self, iteration: int) -> list[int]:
         t = self.learner_runs
@@ -301,11 +308,31 @@ class BagCollector:
         samples.provenance["dagger"] = {"iteration": iteration, "runs": self.runs_of(iteration),
                                         "frames": self.frames, "engine": self.engine,
                                         "policy": "the round's learner (bc)"}
+        if self.augment:
+            samples = self._with_perturbed_copies(samples, iteration)
         save_samples(self.out_dir / f"round_{iteration}.npz", samples)
         if not self.keep_bags:
             for bag in bags:
                 shutil.rmtree(bag, ignore_errors=True)
         return samples
+
+    def _with_perturbed_copies(self, visited: Any, iteration: int) -> Any:
+        """``visited`` and ``augment`` perturbed copies of each of its states, all labelled by
+        the expert (``unvail.dataset.perturbed_states``; stream ``PERTURB + iteration`` of the
+        scenario's seed). The provenance's ``label`` stays that of the visited states (the
+        round's closed-loop agreement)."""
+        from unvail_model import rng as rngs
+        from unvail_model.samples import concat_samples
+
+        from .dataset import perturbed_states
+
+        rng = rngs.stream(self.scenario.seed, 0, rngs.PERTURB + iteration)
+        copies = perturbed_states(visited, self.scenario, copies=self.augment, rng=rng)
+        both = concat_samples([visited, copies])
+        both.provenance["label"] = visited.provenance["label"]
+        both.provenance["dagger"] = visited.provenance["dagger"]
+        both.provenance["perturbed_copies"] = {"copies": self.augment, "samples": len(copies)}
+        return both
 
 
 def _is_output(p: Path) -> bool:
@@ -437,7 +464,8 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
                                    frames=dagger.frames, learner_runs=dagger_learner_runs(
                                        dagger.iterations, dagger.runs,
                                        after=cfg.train_runs + cfg.test_runs,
-                                       before=cfg.eval_first_run))
+                                       before=cfg.eval_first_run),
+                                   augment=dagger.augment)
         tr = train_from_files([data / "train.npz"], [data / "test.npz"], features=features,
                               out_dir=out / f"model_{features}", epochs=cfg.epochs,
                               batch_size=cfg.batch_size, seed=cfg.seed, progress=progress,

@@ -315,8 +315,12 @@ def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
            f"Bagnell 2011): each ran the current learner in closed loop on {cfg.get('runs')} "
            f"fresh run(s) of {cfg.get('frames')} frame(s) (neither training, test nor "
            "evaluation runs; direct engine, recorded as bags), labelled every state it "
-           "visited with the expert's decision (`unvail dataset --label expert`), added "
-           "them to all earlier data and retrained "
+           "visited with the expert's decision (`unvail dataset --label expert`)"
+           + (f", added {cfg['augment']} perturbed cop{'y' if cfg['augment'] == 1 else 'ies'}"
+              " of each, labelled by the expert too (`unvail.dataset.perturbed_states`: queue "
+              "lengths moved by a few packets, the active UE kept or redrawn)"
+              if cfg.get("augment") else "")
+           + ", added them to all earlier data and retrained "
            + (f"({cfg.get('epochs')} epochs, warm-started from the previous weights"
               + (f", learning rate {cfg['learning_rate']:g}" if cfg.get("learning_rate")
                  else "") + ")." if cfg.get("warm_start", True) else
@@ -328,17 +332,19 @@ def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
               len(rounds) > len(trained) else ""), ""]
     bc = summary.get("behavioural_cloning") or {}
     demo = sum(int((bc.get(k) or {}).get("samples") or 0) for k in ("train", "validation"))
-    rows = [[0, "–", "–", "–", demo or "–",
+    rows = [[0, "–", "–", "–", "–", demo or "–",
              _pct((bc.get("test") or {}).get("accuracy")), "behavioural cloning"]]
     for r in rounds:
         test = (r.get("metrics") or {}).get("test") or {}
+        visited = r.get("states_visited") or r["samples_added"]
+        copies = r["samples_added"] - visited
         rows.append([r["iteration"], run_ranges(r.get("runs") or []) or "–",
-                     r["samples_added"], _pct(r.get("agreement")),
+                     visited, copies, _pct(r.get("agreement")),
                      r.get("total_samples") or "–", _pct(test.get("accuracy")),
                      f"{r['relabelled']} relabelled" + ("" if r.get("total_samples")
                                                         else "; final learner, not trained")])
-    out += [_table(("round", "runs", "states visited", "closed-loop agreement",
-                    "trained on", "test accuracy", "note"), rows), ""]
+    out += [_table(("round", "runs", "states visited", "perturbed copies",
+                    "closed-loop agreement", "trained on", "test accuracy", "note"), rows), ""]
     return out
 
 

@@ -46,6 +46,41 @@ class BcPolicy:
         self._out = np.empty(self._w_out.shape[1], dtype=np.float32)
         self._zero = np.float32(0.0)   # a float32 scalar spares np.maximum a conversion
         self._sector_count = model.sector_count
+        self._table = False
+        if model.features.name == "full":
+            self._build_tables(*layers[0])
+
+    def _build_tables(self, w: np.ndarray, b: np.ndarray) -> None:
+        """The first layer on the thermometer code as lookups (``features``): UE ``i``'s
+        columns ``queue_length[i]>=j`` add up to ``sum_{j <= q_i} w[j]``, a row of a table, so
+        a sum of N + 2 rows (the bias, the active UE's column, one row per UE) replaces a
+        product with ``N * queue_limit + N`` inputs. Rows of ``self._rows``: UE ``i``, queue
+        length ``q`` at ``i * (limit + 1) + q``; then the N active-UE columns, a zero row (no
+        active UE) and the bias."""
+        n, limit = self.model.ue_count, self.model.queue_limit
+        per_ue = w[:n * limit].astype(np.float64).reshape(n, limit, -1)
+        table = np.zeros((n, limit + 1, w.shape[1]), dtype=np.float64)
+        np.cumsum(per_ue, axis=1, out=table[:, 1:])
+        self._rows = np.ascontiguousarray(np.vstack([
+            table.reshape(n * (limit + 1), -1), w[n * limit:], np.zeros((1, w.shape[1])),
+            b[None, :]]), dtype=np.float32)
+        self._table = True
+        self._limit = limit
+        self._stride = limit + 1
+        self._active0 = n * (limit + 1)              # row of active UE 0
+        self._bias_row = self._active0 + n + 1
+
+    def _row_index(self, queue_lengths: tuple[int, ...], active_ue: int) -> list[int]:
+        limit, stride = self._limit, self._stride
+        return [self._bias_row, self._active0 + (active_ue if active_ue >= 0 else
+                                                 self.model.ue_count)] + [
+            i * stride + (v if v < limit else limit) for i, v in enumerate(queue_lengths)]
+
+    def _first_layer(self, queue_lengths: tuple[int, ...], active_ue: int,
+                     out: np.ndarray) -> None:
+        rows = self._rows.take(self._row_index(queue_lengths, active_ue), axis=0)
+        np.add.reduce(rows, axis=0, out=out)
+        np.maximum(out, self._zero, out=out)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> BcPolicy:
@@ -63,9 +98,17 @@ class BcPolicy:
     def logits(self, obs: Observation) -> np.ndarray:
         """The network's outputs before the softmax for one observation (internal buffer)."""
         ext_in, views, ext_w, zero = self._ext_in, self._in_views, self._ext_w, self._zero
-        self._featurizer.observation(obs, out=views[0])
         last = len(ext_w) - 1
-        for j in range(last):
+        first = 0
+        if self._table:
+            if len(obs.queue_lengths) != self.model.ue_count:
+                raise PolicyError(f"observation has {len(obs.queue_lengths)} queue lengths; "
+                                  f"{self.source} schedules {self.model.ue_count} UEs")
+            self._first_layer(obs.queue_lengths, obs.active_ue, views[1])
+            first = 1
+        else:
+            self._featurizer.observation(obs, out=views[0])
+        for j in range(first, last):
             v = views[j + 1]
             np.dot(ext_in[j], ext_w[j], out=v)
             np.maximum(v, zero, out=v)
@@ -91,6 +134,22 @@ class BcPolicy:
         if samples.ue_count != self.model.ue_count:
             raise PolicyError(f"{self.source} schedules {self.model.ue_count} UEs; the data "
                               f"set has {samples.ue_count}")
-        ue = self.logits_batch(self._featurizer.samples(samples)).argmax(1).astype(np.int8)
+        ue = np.empty(len(samples), dtype=np.int8)
+        rows = 16_384   # the ``full`` code is queue_limit times wider than the states
+        for s in range(0, len(samples), rows):
+            q, p = samples.queue_lengths[s:s + rows], samples.active_ue[s:s + rows]
+            if not self._table:
+                ue[s:s + rows] = self.logits_batch(self._featurizer.encode(q, p)).argmax(1)
+                continue
+            # the first layer as decide() computes it: the same rows, summed in the same order
+            n_ue = q.shape[1]
+            idx = np.empty((len(q), n_ue + 2), dtype=np.intp)
+            idx[:, 0] = self._bias_row
+            idx[:, 1] = self._active0 + np.where(p >= 0, p.astype(np.intp), n_ue)
+            idx[:, 2:] = np.minimum(q, self._limit) + np.arange(n_ue) * self._stride
+            h = np.maximum(np.add.reduce(self._rows[idx], axis=1), 0.0)
+            for w, b in self._hidden[1:]:
+                h = np.maximum(h @ w + b, 0.0)
+            ue[s:s + rows] = (h @ self._w_out + self._b_out).argmax(1)
         target = samples.ue_sectors[np.arange(len(samples)), ue]
         return ue, movement_rule_batch(samples.uav_sector, target, samples.sector_count)

@@ -34,7 +34,7 @@ __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "WEIGHTS_FILE", "CONFIG_FI
            "TrainedModel", "save_checkpoint", "load_checkpoint", "write_atomic"]
 
 CHECKPOINT_FORMAT = "unvail-bc-checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 WEIGHTS_FILE = "weights.pt"
 CONFIG_FILE = "config.json"
 
@@ -181,10 +181,15 @@ def load_checkpoint(path: str | Path, *, scenario: ScenarioConfig | None = None,
     if name not in FEATURE_SETS:
         raise CheckpointError(f"{cfg_path} uses feature set {name!r}, which this version "
                               f"does not know (known: {', '.join(FEATURE_SETS)})")
-    spec = feature_spec(name, ue_count)
+    try:
+        spec = feature_spec(name, ue_count, queue_limit)
+    except PolicyError as err:
+        raise CheckpointError(f"{cfg_path} is inconsistent: {err}") from err
     if spec.layout != layout:
-        raise CheckpointError(f"{cfg_path}: the feature layout of {name!r} differs from this "
-                              "version's; retrain the model")
+        raise CheckpointError(f"{cfg_path}: the checkpoint's {name!r} inputs ({len(layout)} "
+                              f"columns) are not this version's ({spec.dim} columns; 'full' is "
+                              "a thermometer code of the queue lengths since format 2); "
+                              "retrain the model with this version")
     if features is not None and features != name:
         raise CheckpointError(f"{cfg_path} was trained on features {name!r}, not {features!r}")
     w_path = d / weights_name

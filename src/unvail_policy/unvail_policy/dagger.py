@@ -52,10 +52,12 @@ class DaggerConfig:
     epochs: int = 5
     warm_start: bool = True
     learning_rate: float | None = 3e-4   # warm-start rounds; None: the recipe's
+    augment: int = 1   # for the caller's collector: perturbed, expert-labelled copies per state
     measure_final: bool = True   # one more collection, not trained on: the final agreement
 
     def __post_init__(self) -> None:
-        for name, low in (("iterations", 0), ("runs", 1), ("frames", 0), ("epochs", 1)):
+        for name, low in (("iterations", 0), ("runs", 1), ("frames", 0), ("epochs", 1),
+                          ("augment", 0)):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise PolicyError(f"DAgger option {name} = {v!r} is invalid: allowed an "
@@ -73,7 +75,7 @@ class DaggerRound:
     """One round: the learner that was run, what it visited, and the retraining."""
 
     iteration: int
-    samples_added: int
+    samples_added: int        # samples the collector returned (visited states + their copies)
     agreement: float | None   # the learner's closed-loop agreement on the states it visited
     relabelled: int           # visited states where its decision was not the expert's
     total_samples: int        # the aggregate trained on after this round (0: not trained)
@@ -81,6 +83,7 @@ class DaggerRound:
     collect_seconds: float = 0.0
     train_seconds: float = 0.0
     metrics: dict[str, Any] = field(default_factory=dict)  # train/validation/test after retraining
+    states_visited: int = 0   # states the learner visited (without perturbed copies)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -110,13 +113,16 @@ class DaggerResult:
                 "rounds": [r.to_dict() for r in self.rounds]}
 
 
-def _label_info(samples: Samples) -> tuple[float | None, int]:
+def _label_info(samples: Samples) -> tuple[float | None, int, int]:
+    """(agreement, relabelled, states visited) from the provenance's ``label`` entry, which
+    describes the visited states (``samples`` may hold perturbed copies besides them)."""
     lab = samples.provenance.get("label")
     if not isinstance(lab, dict) or lab.get("source") != "expert":
         raise PolicyError("DAgger's collector must return samples labelled by the expert "
                           "(provenance label.source = 'expert', e.g. "
                           "unvail.dataset.samples_from_bags(..., label='expert'))")
-    return lab.get("recorded_agreement"), int(lab.get("relabelled", 0))
+    return (lab.get("recorded_agreement"), int(lab.get("relabelled", 0)),
+            int(lab.get("samples", len(samples))))
 
 
 def dagger(demonstrations: Samples, *, collect: Collector, config: DaggerConfig | None = None,
@@ -153,20 +159,24 @@ def dagger(demonstrations: Samples, *, collect: Collector, config: DaggerConfig 
         t0 = time.perf_counter()
         visited = collect(model, it)
         collect_seconds = time.perf_counter() - t0
-        agreement, relabelled = _label_info(visited)
+        agreement, relabelled, n_visited = _label_info(visited)
         rnd = DaggerRound(iteration=it, samples_added=len(visited), agreement=agreement,
                           relabelled=relabelled, total_samples=0,
-                          runs=runs_of(it) if runs_of else [], collect_seconds=collect_seconds)
+                          runs=runs_of(it) if runs_of else [], collect_seconds=collect_seconds,
+                          states_visited=n_visited)
         rounds.append(rnd)
         pct = "n/a" if agreement is None else f"{100 * agreement:.2f} %"
         if it > cfg.iterations:
             say(f"DAgger: the final learner agrees with the expert on {pct} of the "
-                f"{len(visited)} states it visits ({relabelled} decisions differ)")
+                f"{n_visited} states it visits ({relabelled} decisions differ)")
             break
         parts.append(visited)
         aggregate = concat_samples(parts)
-        say(f"DAgger round {it}/{cfg.iterations}: the learner visited {len(visited)} states, "
-            f"agreement {pct} ({relabelled} relabelled); retraining on {len(aggregate)} "
+        extra = len(visited) - n_visited
+        say(f"DAgger round {it}/{cfg.iterations}: the learner visited {n_visited} states, "
+            f"agreement {pct} ({relabelled} relabelled"
+            + (f"; + {extra} perturbed copies" if extra else "")
+            + f"); retraining on {len(aggregate)} "
             f"samples ({retrain.epochs} epochs, "
             f"{'warm start' if cfg.warm_start else 'from scratch'})")
         t1 = time.perf_counter()

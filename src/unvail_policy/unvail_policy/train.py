@@ -168,12 +168,28 @@ def evaluate_features(network: BcNetwork, x: np.ndarray, ue: np.ndarray,
     return _metrics(logits, torch.from_numpy(ue.astype(np.int64)), network.config.output_dim)
 
 
+@torch.no_grad()
+def _encoded_logits(forward: Any, featurizer: Featurizer, queue_lengths: np.ndarray,
+                    active_ue: np.ndarray, outputs: int, rows: int = 16_384) -> torch.Tensor:
+    """``forward`` (feature block -> logits) over the states, coding ``rows`` at a time (a
+    thermometer-coded data set of the paper's size would take gigabytes at once)."""
+    n = len(queue_lengths)
+    out = torch.empty(n, outputs)
+    for s in range(0, n, rows):
+        x = torch.from_numpy(featurizer.encode(queue_lengths[s:s + rows], active_ue[s:s + rows]))
+        out[s:s + rows] = forward(x)
+    return out
+
+
 def evaluate_samples(model: TrainedModel, samples: Samples) -> EvalResult:
     """Accuracy, loss and confusion matrix of ``model`` on ``samples`` (expert labels)."""
     if samples.ue_count != model.ue_count:
         raise PolicyError(f"the model chooses among {model.ue_count} UEs; the data set has "
                           f"{samples.ue_count}")
-    return evaluate_features(model.network, model.featurizer().samples(samples), samples.ue)
+    model.network.eval()
+    logits = _encoded_logits(model.network, model.featurizer(), samples.queue_lengths,
+                             samples.active_ue, model.ue_count)
+    return _metrics(logits, torch.from_numpy(samples.ue.astype(np.int64)), model.ue_count)
 
 
 # -- training ----------------------------------------------------------------------------------
@@ -196,7 +212,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
     n_all = len(train_samples)
     if n_all < 2:
         raise PolicyError(f"cannot train on {n_all} samples; record more expert events")
-    spec = feature_spec(cfg.features, train_samples.ue_count)
+    spec = feature_spec(cfg.features, train_samples.ue_count, train_samples.queue_limit)
     featurizer = Featurizer(spec, queue_limit=train_samples.queue_limit,
                             sector_count=train_samples.sector_count)
     if test_samples is not None and (test_samples.ue_count, test_samples.queue_limit,
@@ -210,12 +226,12 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
     n_val = min(n_val, n_all - 1)
     val_idx, tr_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
 
-    x_all = featurizer.samples(train_samples)
+    # states, not features: the ``full`` code is coded a chunk of steps at a time
+    q_all, p_all = train_samples.queue_lengths, train_samples.active_ue
     y_all = train_samples.ue.astype(np.int64)
-    x_tr = torch.from_numpy(x_all[tr_idx])
-    y_tr = torch.from_numpy(y_all[tr_idx])
-    x_val, y_val = torch.from_numpy(x_all[val_idx]), torch.from_numpy(y_all[val_idx])
-    n, classes = int(x_tr.shape[0]), spec.ue_count
+    q_tr, p_tr, y_tr = q_all[tr_idx], p_all[tr_idx], torch.from_numpy(y_all[tr_idx])
+    q_val, p_val, y_val = q_all[val_idx], p_all[val_idx], torch.from_numpy(y_all[val_idx])
+    n, classes = len(tr_idx), spec.ue_count
     net_cfg = NetworkConfig(input_dim=spec.dim, output_dim=classes, hidden=cfg.hidden)
 
     threads = torch.get_num_threads()
@@ -231,8 +247,9 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         mlp = FlatMlp(net_cfg.sizes)
         mlp.load_linear(network.layers)
         shuffle = torch.Generator().manual_seed(_torch_seed(cfg.seed, _SHUFFLE_STREAM))
-        xt_ext = torch.ones(spec.dim + 1, n)
-        xt_ext[:-1] = x_tr.t()
+        chunk_cols = cfg.chunk_steps * cfg.batch_size
+        xt_ext = torch.ones(spec.dim + 1, min(n, chunk_cols))   # one chunk, + a row of ones
+        xt_np = xt_ext.numpy()
         onehot = torch.nn.functional.one_hot(y_tr, classes).float()
         b = cfg.batch_size
         full_steps, rem = divmod(n, b)
@@ -245,7 +262,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         for epoch in range(1, cfg.epochs + 1):
             te = time.perf_counter()
             perm = torch.randperm(n, generator=shuffle)
-            xp = torch.index_select(xt_ext, 1, perm)
+            perm_np = perm.numpy()
             yp = y_tr[perm]
             neg = onehot[perm].mul_(-1.0 / b)
             if rem:
@@ -257,15 +274,16 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
             step = 0
             while step < steps_per_epoch:
                 if step < full_steps:
-                    count = min(cfg.chunk_steps, full_steps - step)
-                    mlp.run(xp, neg, logits, step * b, count, b, lr0=lr0, decay=decay,
-                            iteration=iteration)
+                    count, size = min(cfg.chunk_steps, full_steps - step), b
                     rows = slice(step * b, (step + count) * b)
                 else:
-                    count = 1
-                    mlp.run(xp, neg, logits, full_steps * b, 1, rem, lr0=lr0, decay=decay,
-                            iteration=iteration)
+                    count, size = 1, rem
                     rows = slice(full_steps * b, n)
+                idx = perm_np[rows]
+                m = len(idx)
+                featurizer.encode_transposed(q_tr[idx], p_tr[idx], xt_np[:-1, :m])
+                mlp.run(xt_ext, neg[rows], logits[rows], 0, count, size, lr0=lr0,
+                        decay=decay, iteration=iteration)
                 step += count
                 iteration += count
                 z, y = logits[rows], yp[rows]
@@ -276,7 +294,8 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                 bar.set_postfix(loss=f"{loss_sum / seen:.4f}", acc=f"{correct / seen:.4f}",
                                 refresh=False)
             torch.set_num_threads(threads)
-            val = _metrics(mlp.logits(x_val), y_val, classes) if n_val else None
+            val = _metrics(_encoded_logits(mlp.logits, featurizer, q_val, p_val, classes),
+                           y_val, classes) if n_val else None
             row = {"epoch": epoch, "loss": loss_sum / seen, "accuracy": correct / seen,
                    "val_loss": val.loss if val else float("nan"),
                    "val_accuracy": val.accuracy if val else float("nan"),
@@ -307,8 +326,11 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         model = TrainedModel(network=network, features=spec,
                              queue_limit=train_samples.queue_limit,
                              sector_count=train_samples.sector_count, provenance=prov)
-        metrics = {"train": evaluate_features(network, x_tr.numpy(), y_tr.numpy()),
-                   "validation": evaluate_features(network, x_val.numpy(), y_val.numpy())}
+        metrics = {
+            "train": _metrics(_encoded_logits(network, featurizer, q_tr, p_tr, classes), y_tr,
+                              classes),
+            "validation": _metrics(_encoded_logits(network, featurizer, q_val, p_val, classes),
+                                   y_val, classes)}
         if test_samples is not None:
             metrics["test"] = evaluate_samples(model, test_samples)
     finally:

@@ -70,6 +70,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
                         + ")")
     p.add_argument("--dagger-epochs", type=int, default=None, metavar="E",
                    help=f"epochs per DAgger retraining (default {base.dagger_epochs})")
+    p.add_argument("--dagger-augment", type=int, default=None, metavar="K",
+                   help=f"perturbed, expert-labelled copies of each state a DAgger learner "
+                        f"visited (default {base.dagger_augment})")
     p.add_argument("--dagger-features", choices=("full", "paper"), nargs="+", default=None,
                    help=f"learners DAgger improves (default {' '.join(base.dagger_features)})")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -135,6 +138,7 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
                        new_rates=False if args.no_new_rates else None,
                        dagger_iterations=args.dagger, dagger_runs=args.dagger_runs,
                        dagger_frames=args.dagger_frames, dagger_epochs=args.dagger_epochs,
+                       dagger_augment=args.dagger_augment,
                        dagger_features=(tuple(args.dagger_features) if args.dagger_features
                                         else None))
     config = args.config or default_config()

@@ -41,8 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test", type=Path, action="append", default=[], metavar="TEST",
                    help="test data set from runs never trained on (repeatable)")
     p.add_argument("--features", choices=FEATURES, default="full",
-                   help="full: queue lengths and the active UE one-hot (default); "
-                        "paper: the N queue lengths, as the paper")
+                   help="full: the queue lengths as a thermometer code and the active UE "
+                        "one-hot (default); paper: the N queue lengths, as the paper")
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder to write")
     p.add_argument("--epochs", type=int, default=40, help="epochs (default 40, the paper's)")
     p.add_argument("--batch-size", type=int, default=32, help="batch size (default 32)")
@@ -77,6 +77,9 @@ def add_dagger_arguments(p: argparse.ArgumentParser, defaults: Any = None) -> No
                    help="learning rate of the warm-started retrainings (default "
                         + (f"{d.learning_rate:g}" if d.learning_rate else "the recipe's")
                         + ")")
+    p.add_argument("--dagger-augment", type=int, default=None, metavar="K",
+                   help=f"perturbed copies of each visited state, labelled by the expert "
+                        f"(default {d.augment}; 0: the visited states only)")
     p.add_argument("--dagger-scratch", action="store_true",
                    help="retrain from scratch with the full recipe each round instead of "
                         "warm-starting")
@@ -92,7 +95,8 @@ def dagger_config(args: argparse.Namespace, base: Any = None) -> Any:
     changes = {k: v for k, v in (("iterations", args.dagger), ("runs", args.dagger_runs),
                                  ("frames", args.dagger_frames),
                                  ("epochs", args.dagger_epochs),
-                                 ("learning_rate", args.dagger_lr)) if v is not None}
+                                 ("learning_rate", args.dagger_lr),
+                                 ("augment", args.dagger_augment)) if v is not None}
     if args.dagger_scratch:
         changes["warm_start"] = False
     return dataclasses.replace(cfg, **changes)
@@ -160,7 +164,8 @@ def make_collector(train_paths: list[Path], dagger: Any, *, config: Path | None,
                                            before=DEFAULT_FIRST_RUN)
     return BagCollector(scenario, out_dir, runs=dagger.runs,
                         frames=dagger.frames or frames_per_run(data),
-                        learner_runs=list(learner_runs), progress=progress)
+                        learner_runs=list(learner_runs), progress=progress,
+                        augment=dagger.augment)
 
 
 def _parts(prov: dict[str, Any]) -> list[dict[str, Any]]:
@@ -175,13 +180,15 @@ def print_dagger(summary: dict[str, Any]) -> None:
     rows = []
     for r in summary["rounds"]:
         test = (r.get("metrics") or {}).get("test") or {}
-        rows.append([r["iteration"], run_ranges(r["runs"]), r["samples_added"],
+        visited = r.get("states_visited") or r["samples_added"]
+        rows.append([r["iteration"], run_ranges(r["runs"]), visited,
+                     r["samples_added"] - visited,
                      "" if r["agreement"] is None else f"{100 * r['agreement']:.2f} %",
                      r["total_samples"] or "(not trained)",
                      f"{100 * test['accuracy']:.2f} %" if test else "",
                      f"{r['collect_seconds'] + r['train_seconds']:.1f}"])
-    print(format_table(("round", "runs", "states", "agreement", "trained on", "test acc",
-                        "seconds"), rows,
+    print(format_table(("round", "runs", "states", "copies", "agreement", "trained on",
+                        "test acc", "seconds"), rows,
                        title="DAgger: the learner of each round in closed loop on fresh runs "
                              "(agreement = its UE equals the expert's)"))
 
