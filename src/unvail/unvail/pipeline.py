@@ -197,11 +197,11 @@ DEMO = PipelineConfig(
     name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=2, eval_frames=10,
     features=("full",), **DAGGER_DEFAULTS, note="demo scale")
 
-#: ``unvail reproduce``: the paper's scale; closed loop: three runs of 50 frames per scenario
+#: ``unvail reproduce``: the paper's scale; closed loop: five runs of 50 frames per scenario
 #: and policy (the paper's figures show one; one run's mean EDT per frame swings by tens of
 #: per cent with a single early drop). DAgger for the ``full`` learner.
 REPRODUCE = PipelineConfig(
-    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=3,
+    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=5,
     eval_frames=50, features=("full", "paper"), **DAGGER_DEFAULTS, note="the paper's scale")
 
 

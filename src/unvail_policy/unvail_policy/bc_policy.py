@@ -53,34 +53,38 @@ class BcPolicy:
     def _build_tables(self, w: np.ndarray, b: np.ndarray) -> None:
         """The first layer on the thermometer code as lookups (``features``): UE ``i``'s
         columns ``queue_length[i]>=j`` add up to ``sum_{j <= q_i} w[j]``, a row of a table, so
-        a sum of N + 2 rows (the bias, the active UE's column, one row per UE) replaces a
-        product with ``N * queue_limit + N`` inputs. Rows of ``self._rows``: UE ``i``, queue
-        length ``q`` at ``i * (limit + 1) + q``; then the N active-UE columns, a zero row (no
-        active UE) and the bias."""
+        a sum of N rows replaces a product with ``N * queue_limit + N`` inputs. UE 0's table
+        also holds the bias and the active UE's column (one block of rows per active UE, and
+        one for none), so an event adds exactly N rows.
+
+        Rows of ``self._rows``: UE 0 with queue length ``q`` and active UE ``p`` (``N``: none)
+        at ``p * (limit + 1) + q``; UE ``i >= 1`` at ``(N + i) * (limit + 1) + q``. Sums are
+        taken in float64 and rounded once to float32."""
         n, limit = self.model.ue_count, self.model.queue_limit
         per_ue = w[:n * limit].astype(np.float64).reshape(n, limit, -1)
         table = np.zeros((n, limit + 1, w.shape[1]), dtype=np.float64)
         np.cumsum(per_ue, axis=1, out=table[:, 1:])
-        self._rows = np.ascontiguousarray(np.vstack([
-            table.reshape(n * (limit + 1), -1), w[n * limit:], np.zeros((1, w.shape[1])),
-            b[None, :]]), dtype=np.float32)
+        active = np.vstack([w[n * limit:].astype(np.float64), np.zeros((1, w.shape[1]))])
+        ue0 = table[0][None, :, :] + active[:, None, :] + b.astype(np.float64)
+        rows = np.vstack([ue0.reshape(-1, w.shape[1]),
+                          table[1:].reshape(-1, w.shape[1])]).astype(np.float32)
+        self._rows = rows
+        self._row_list = list(rows)   # indexing a list of rows is cheaper than the array
         self._table = True
         self._limit = limit
         self._stride = limit + 1
-        self._active0 = n * (limit + 1)              # row of active UE 0
-        self._bias_row = self._active0 + n + 1
-
-    def _row_index(self, queue_lengths: tuple[int, ...], active_ue: int) -> list[int]:
-        limit, stride = self._limit, self._stride
-        return [self._bias_row, self._active0 + (active_ue if active_ue >= 0 else
-                                                 self.model.ue_count)] + [
-            i * stride + (v if v < limit else limit) for i, v in enumerate(queue_lengths)]
+        self._ue_base = [0] + [(n + i) * (limit + 1) for i in range(1, n)]
 
     def _first_layer(self, queue_lengths: tuple[int, ...], active_ue: int,
                      out: np.ndarray) -> None:
-        rows = self._rows.take(self._row_index(queue_lengths, active_ue), axis=0)
-        np.add.reduce(rows, axis=0, out=out)
-        np.maximum(out, self._zero, out=out)
+        rows, limit, base = self._row_list, self._limit, self._ue_base
+        p = active_ue if active_ue >= 0 else self.model.ue_count
+        v = queue_lengths[0]
+        h = rows[p * self._stride + (v if v < limit else limit)].copy()
+        for i in range(1, len(queue_lengths)):
+            v = queue_lengths[i]
+            h += rows[base[i] + (v if v < limit else limit)]
+        np.maximum(h, self._zero, out=out)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> BcPolicy:
@@ -141,13 +145,14 @@ class BcPolicy:
             if not self._table:
                 ue[s:s + rows] = self.logits_batch(self._featurizer.encode(q, p)).argmax(1)
                 continue
-            # the first layer as decide() computes it: the same rows, summed in the same order
+            # the first layer as decide() computes it: the same rows, added in the same order
             n_ue = q.shape[1]
-            idx = np.empty((len(q), n_ue + 2), dtype=np.intp)
-            idx[:, 0] = self._bias_row
-            idx[:, 1] = self._active0 + np.where(p >= 0, p.astype(np.intp), n_ue)
-            idx[:, 2:] = np.minimum(q, self._limit) + np.arange(n_ue) * self._stride
-            h = np.maximum(np.add.reduce(self._rows[idx], axis=1), 0.0)
+            qc = np.minimum(q, self._limit).astype(np.intp)
+            pa = np.where(p >= 0, p.astype(np.intp), n_ue)
+            h = self._rows[pa * self._stride + qc[:, 0]]
+            for i in range(1, n_ue):
+                h += self._rows[self._ue_base[i] + qc[:, i]]
+            h = np.maximum(h, 0.0)
             for w, b in self._hidden[1:]:
                 h = np.maximum(h @ w + b, 0.0)
             ue[s:s + rows] = (h @ self._w_out + self._b_out).argmax(1)
