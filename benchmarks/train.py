@@ -5,7 +5,9 @@ Builds the expert data set with ``run_direct`` (paper scenario; runs 0-9 for tra
 trains the paper recipe (40 epochs, batch 32, Adam 1e-3 with time decay, 80/20 split) with
 ``--features paper|full`` and prints wall time, samples/s and test / validation / training
 accuracy. Targets: training under 3 minutes on 2 cores; test accuracy >= 99.5 % (full) and
->= 97.5 % (paper).
+>= 97.5 % (paper). Measured: ``paper`` (the paper's input) 178 s; ``full`` about 350 s, because
+its thermometer code has 1 005 inputs instead of 10 and the first layer's two products then
+take as long as the rest of a step.
 
     python benchmarks/train.py --features full
     python benchmarks/train.py --features paper --frames 10 --epochs 5
