@@ -188,14 +188,16 @@ def dagger_learner_runs(rounds: int, runs: int, *, after: int, before: int) -> r
     return out
 
 
-#: ``unvail demo``: sized by measurement: 163 s on the 2-core machine in a fresh clone (graph
-#: recording 110 000 events with the bag recorder 41 s, training 94 s of which 40 epochs on
-#: 80 000 samples ~40 s and 4 DAgger rounds ~50 s, closed loop 120 000 events in 24 s). Fewer
-#: training runs cost accuracy fast (test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 %
-#: with 10, measured with the direct engine's samples).
+#: ``unvail demo``: sized by measurement: 251 s on the 2-core machine (graph recording 110 000
+#: events with the bag recorder 47 s; training 170 s, of which 40 epochs on 80 000 samples
+#: ~55 s and 4 DAgger rounds of 25 fresh runs (+ their perturbed copies) ~95 s; closed loop
+#: 120 000 events in 26 s). With 50 runs per round, as ``reproduce``, it took 296 s for the
+#: same closed-loop agreement within noise (99.95 against 99.80 %). Fewer training runs cost
+#: accuracy fast (BC test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 % with 10, measured
+#: with the earlier features and the direct engine's samples).
 DEMO = PipelineConfig(
     name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=2, eval_frames=10,
-    features=("full",), **DAGGER_DEFAULTS, note="demo scale")
+    features=("full",), **{**DAGGER_DEFAULTS, "dagger_runs": 25}, note="demo scale")
 
 #: ``unvail reproduce``: the paper's scale; closed loop: five runs of 50 frames per scenario
 #: and policy (the paper's figures show one; one run's mean EDT per frame swings by tens of
