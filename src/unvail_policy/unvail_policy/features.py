@@ -38,7 +38,7 @@ paper set: q - 100 (packets)                        98.00 %    --
 
 (Closed loop: the learner against the expert on runs 1000-1004 x 50 frames, direct engine,
 mean per frame relative to the expert; ``docs/dagger.md`` has DAgger on top.) The cost is the
-width: 1 005 inputs instead of 10 make a training step about 1.8 times as long; the UAV node
+width: 1 005 inputs instead of 10 make a training step about twice as long; the UAV node
 does not pay it, because ``BcPolicy`` turns the first layer into a sum of table rows.
 
 Earlier designs (test accuracy, paper recipe): q / 200 with the one-hot and the sector
