@@ -147,28 +147,23 @@ class Featurizer:
     def encode(self, queue_lengths: np.ndarray, active_ue: np.ndarray | None = None
                ) -> np.ndarray:
         """``(n, dim)`` float32 features of the states ``queue_lengths`` ``(n, N)`` with the
-        active UEs ``active_ue`` ``(n,)`` (-1: a run's first event; ignored by ``paper``)."""
+        active UEs ``active_ue`` ``(n,)`` (-1: a run's first event; ignored by ``paper``).
+
+        The rows are ``encode_transposed``'s columns, copied row-major (one coding path)."""
         q = np.asarray(queue_lengths)
         if q.ndim != 2 or q.shape[1] != self._n:
             raise PolicyError(f"feature set {self.spec.name!r} was made for {self._n} UEs; the "
                               f"states have shape {q.shape}")
-        if not self._full:
-            return q.astype(np.float32) - self._offset
-        n, nq = len(q), self._n * self.queue_limit
-        out = np.zeros((n, self.spec.dim), dtype=np.float32)
-        therm = q.astype(np.int16)[:, :, None] >= self._levels
-        out[:, :nq] = therm.reshape(n, nq)
-        if active_ue is None:
+        if self._full and active_ue is None:
             raise PolicyError("feature set 'full' needs the active UE of every state")
-        p = np.asarray(active_ue).astype(np.intp)
-        rows = np.flatnonzero(p >= 0)
-        out[rows, nq + p[rows]] = 1.0
-        return out
+        out = np.empty((self.spec.dim, len(q)), dtype=np.float32)
+        return np.ascontiguousarray(self.encode_transposed(q, active_ue, out).T)
 
-    def encode_transposed(self, queue_lengths: np.ndarray, active_ue: np.ndarray,
+    def encode_transposed(self, queue_lengths: np.ndarray, active_ue: np.ndarray | None,
                           out: np.ndarray) -> np.ndarray:
-        """``encode`` transposed, written into ``out`` ``(dim, n)`` float32 (the training
-        loop's column layout; three times faster than coding rows and transposing)."""
+        """``encode`` transposed, written into ``out`` ``(dim, n)`` float32: the training
+        loop's column layout, and the one coding path (``encode`` returns its transpose;
+        writing columns is three times faster than coding rows and transposing them)."""
         q = np.asarray(queue_lengths)
         n = len(q)
         if out.shape != (self.spec.dim, n):

@@ -53,7 +53,7 @@ from .features import FEATURE_SETS, Featurizer, feature_spec
 from .network import PAPER_HIDDEN, BcNetwork, NetworkConfig, glorot_init_
 
 __all__ = ["TrainConfig", "EvalResult", "TrainResult", "train", "evaluate_samples",
-           "evaluate_features", "save_history", "train_from_files", "HISTORY_COLUMNS"]
+           "save_history", "train_from_files", "HISTORY_COLUMNS"]
 
 HISTORY_COLUMNS = ("epoch", "loss", "accuracy", "val_loss", "val_accuracy", "learning_rate",
                    "seconds")
@@ -155,17 +155,6 @@ def _metrics(logits: torch.Tensor, y: torch.Tensor, classes: int) -> EvalResult:
     return EvalResult(accuracy=float((pred == y).double().mean()), loss=loss,
                       confusion=confusion.reshape(classes, classes).numpy().astype(np.int64),
                       samples=n)
-
-
-@torch.no_grad()
-def evaluate_features(network: BcNetwork, x: np.ndarray, ue: np.ndarray,
-                      rows: int = 65_536) -> EvalResult:
-    """``EvalResult`` of ``network`` on feature rows ``x`` with expert labels ``ue``."""
-    network.eval()
-    xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
-    logits = torch.cat([network(xt[s:s + rows]) for s in range(0, len(xt), rows)]) if len(
-        xt) else torch.empty(0, network.config.output_dim)
-    return _metrics(logits, torch.from_numpy(ue.astype(np.int64)), network.config.output_dim)
 
 
 @torch.no_grad()
