@@ -3,8 +3,9 @@
 # LD_LIBRARY_PATH set; that is expected and harmless here.
 #
 #   make .venv      create/update the venv (re-runs when requirements.txt or pyproject.toml change)
-#   make test       lint, then the whole pytest suite (PYTEST_ARGS="-k foo" to narrow it)
+#   make test       lint and typecheck, then the whole pytest suite (PYTEST_ARGS="-k foo")
 #   make lint       ruff only
+#   make typecheck  mypy only (strict; configured in pyproject.toml)
 #   make demo       a short run of the emulator (`unvail demo`)
 #   make reproduce  the paper's experiments (`unvail reproduce`)
 #   make bench      every benchmarks/*.py
@@ -22,7 +23,7 @@ STAMP := $(VENV)/.unvail-installed
 TEST_TIMEOUT_S ?= 900
 PYTEST_ARGS ?=
 
-.PHONY: venv .venv test lint demo reproduce bench clean distclean
+.PHONY: venv .venv test lint typecheck demo reproduce bench clean distclean
 
 venv .venv: $(STAMP)
 
@@ -37,8 +38,12 @@ $(STAMP): requirements.txt pyproject.toml
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
+# mypy, strict, over the packages named in pyproject.toml's [tool.mypy].
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy
+
 # pytest's exit code 5 means it collected no test: report it as a failure, never as success.
-test: $(STAMP) lint
+test: $(STAMP) lint typecheck
 	@rc=0; timeout -k 10 $(TEST_TIMEOUT_S) $(PY) -m pytest $(PYTEST_ARGS) || rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5)" >&2; fi; \
 	if [ $$rc -eq 124 ]; then echo "make test: pytest exceeded $(TEST_TIMEOUT_S) s" >&2; fi; \

@@ -4,7 +4,8 @@
 
 Records a bag with the direct engine (the expert; byte for byte the graph's bag) of ``runs x
 frames`` frames of the paper scenario into a temporary folder (or converts ``--bag``), then
-converts it ``repeat`` times with ``unvail.dataset.samples_from_bags``; the best repeat counts.
+converts it ``repeat`` times with ``unvail.data.convert.samples_from_bags``; the best repeat
+counts.
 "messages" are all the bag's messages (every topic), the unit ``ros2 bag info`` counts; the
 converter reads two of them per event. For reference it also times rosbags' raw iteration
 (``AnyReader.messages()``, no deserialisation) over the same bag. Target (issue 3): at least
@@ -22,7 +23,7 @@ TARGET = 500_000
 
 
 def record(bag: Path, runs: int, frames: int) -> float:
-    from unvail.runner import run_scenario
+    from unvail.experiments.runner import run_scenario
     from unvail_model import PAPER, ExpertPolicy
 
     start = time.perf_counter()
@@ -33,7 +34,7 @@ def record(bag: Path, runs: int, frames: int) -> float:
 
 def convert(bag: Path, repeat: int) -> tuple[float, float, int, int]:
     """Best ``(wall s, cpu s)`` of ``repeat`` conversions, messages, samples."""
-    from unvail.dataset import samples_from_bags
+    from unvail.data.convert import samples_from_bags
 
     best = (float("inf"), 0.0)
     messages = samples = 0

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     policy = BcPolicy(model)
     policy.reset(PAPER, PAPER.ue_sectors)
     observations = [Observation(tuple(int(v) for v in states.queue_lengths[i]),
-                                PAPER.ue_sectors, int(states.uav_sector[i]),
+                                PAPER.ue_sectors, int(states.uav_sector_before[i]),
                                 int(states.active_ue[i]), i)
                     for i in range(min(args.events, len(states)))]
 

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,7 +18,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
-# The seven ament_python packages under src/, in dependency order.
+# The ament_python packages under src/, in dependency order.
 ROS_PACKAGES = (
     "unvail_model",
     "unvail_ros",
@@ -28,6 +26,7 @@ ROS_PACKAGES = (
     "unvail_ue",
     "unvail_bs",
     "unvail_uav",
+    "unvail_teleop",
     "unvail",
 )
 
@@ -37,7 +36,6 @@ DOMAIN_ID_FIRST = 1
 DOMAIN_ID_LAST = 100
 
 COLCON_TIMEOUT_S = 600
-COLCON_LOG_TAIL_LINES = 60
 
 _domain_counter = itertools.count()
 
@@ -95,11 +93,6 @@ def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
     return domain_id
 
 
-def _log_tail(path: Path, lines: int = COLCON_LOG_TAIL_LINES) -> str:
-    text = path.read_text(errors="replace").splitlines() if path.exists() else []
-    return "\n".join(text[-lines:])
-
-
 @pytest.fixture(scope="session")
 def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
     """Build src/ with ``colcon build`` once per session; return the install base.
@@ -109,45 +102,13 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) ->
     Python that runs the tests, so the executables' shebang is that (venv) Python. colcon's
     output goes to ``colcon_build.log`` beside the install; a failure shows its tail.
     """
+    from unvail.system.colcon import ColconError, build_install
+
     base = tmp_path_factory.mktemp("colcon")
-    python_bin = Path(sys.executable).parent
-    colcon = python_bin / "colcon"
-    if not colcon.exists():
-        pytest.fail(f"colcon is not installed next to {sys.executable}; run `make .venv`")
-    env = dict(os.environ)
-    env["PATH"] = f"{python_bin}{os.pathsep}{env.get('PATH', '')}"
-    env["COLCON_HOME"] = str(base / "colcon_home")  # ignore a developer's ~/.colcon defaults
-    for underlay in ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
-        env.pop(underlay, None)
-    install = base / "install"
-    log_file = base / "colcon_build.log"
-    command = [
-        str(colcon), "--log-base", str(base / "log"),
-        "build",
-        "--base-paths", str(repo_root / "src"),
-        "--build-base", str(base / "build"),
-        "--install-base", str(install),
-        "--parallel-workers", "2",
-        "--event-handlers", "console_cohesion-", "console_direct-", "console_start_end-",
-        "console_stderr+", "status-", "summary+", "desktop_notification-", "terminal_title-",
-    ]
-    with log_file.open("w") as out:
-        try:
-            result = subprocess.run(
-                command, cwd=base, env=env, stdin=subprocess.DEVNULL, stdout=out,
-                stderr=subprocess.STDOUT, timeout=COLCON_TIMEOUT_S, check=False,
-            )
-        except subprocess.TimeoutExpired:
-            pytest.fail(
-                f"colcon build did not finish in {COLCON_TIMEOUT_S} s; last lines of "
-                f"{log_file}:\n{_log_tail(log_file)}"
-            )
-    if result.returncode != 0:
-        pytest.fail(
-            f"colcon build failed (exit {result.returncode}); per-package logs in "
-            f"{base / 'log'}; last lines of {log_file}:\n{_log_tail(log_file)}"
-        )
-    return install
+    try:
+        return build_install(repo_root / "src", base, timeout=COLCON_TIMEOUT_S)
+    except ColconError as err:
+        pytest.fail(str(err))
 
 
 @pytest.fixture
@@ -161,18 +122,10 @@ def colcon_env(colcon_install: Path, ros_domain_id: int) -> Callable[..., dict[s
     joins their graph from its own process must set LOCALHOST too before creating its
     Context. ``make_env`` reads os.environ when called, so call it inside the test.
     """
+    from unvail.system.colcon import install_env
 
     def make_env(**overrides: str) -> dict[str, str]:
-        env = dict(os.environ)
-        prefixes = [colcon_install / name for name in reversed(ROS_PACKAGES)]
-        site_dirs = [
-            str(path) for prefix in prefixes for path in sorted(
-                (prefix / "lib").glob("python3*/site-packages")
-            )
-        ]
-        old_pythonpath = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
-        env["PYTHONPATH"] = os.pathsep.join(site_dirs + old_pythonpath)
-        env["AMENT_PREFIX_PATH"] = os.pathsep.join(str(p) for p in prefixes)
+        env = install_env(colcon_install)
         env["ROS_DOMAIN_ID"] = str(ros_domain_id)
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         env.update(overrides)

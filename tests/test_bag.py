@@ -15,10 +15,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from unvail.bag import BagExistsError, BagWriter, DirectBagWriter, log_time_function, offered_qos
-from unvail.runner import run_scenario
+from unvail.bags.errors import BagExistsError
+from unvail.bags.writer import BagWriter, DirectBagWriter, log_time_function, offered_qos
+from unvail.experiments.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, ScenarioConfig
-from unvail_model.clock import ros_time_ns
+from unvail_model.clock import ros_time_ns, run_span
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec
 
@@ -74,14 +75,15 @@ def test_graph_and_direct_bags_are_byte_identical(tmp_path: Path, ros_domain_id:
         assert len(g.get(topics.grant_topic(i), [])) == len(g.get(topics.uplink_topic(i), []))
     assert len(g[topics.FRAME_METRICS]) == 4
     telemetry = 2 * len(range(0, 200, period)) if period else 0
-    for t in (topics.UAV_POSE, topics.UAV_BATTERY, *(topics.ue_pose_topic(i) for i in range(n))):
+    for t in (topics.UAV_POSE, topics.UAV_BATTERY, *(topics.ue_pose_topic(i) for i in range(n)),
+              topics.SCENE, topics.DIAGNOSTICS):
         assert len(g.get(t, [])) == telemetry, t
     # AND the X2 records are the traced events
     codec = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n)))
     assert direct.trace is not None
     for (ns, data), rec in zip(g[topics.X2], direct.trace, strict=True):
         v = codec.decode(data)
-        assert ns == ros_time_ns(rec.run, rec.time)
+        assert ns == ros_time_ns(rec.run, rec.time, run_span(cfg))
         assert tuple(int(x) for x in v[5:5 + n]) == rec.queue_lengths
 
 
@@ -144,15 +146,23 @@ def test_anyreader_decodes_every_message(paper_bag: Path) -> None:
                 codec = codecs[conn.topic]
                 assert msg.layout.dim[0].label == codec.record.label
                 assert tuple(msg.data) == codec.decode(raw)
-                assert log_time_function(conn.topic, conn.msgtype, n)(raw) == ns
+                assert log_time_function(conn.topic, conn.msgtype, n,
+                                         span=run_span(small()))(raw) == ns
             elif conn.topic == topics.CLOCK:
                 assert msg.clock.sec * 10**9 + msg.clock.nanosec == ns
+            elif conn.topic == topics.SCENE:
+                stamp = msg.markers[0].header.stamp
+                assert stamp.sec * 10**9 + stamp.nanosec == ns
+                assert {m.header.frame_id for m in msg.markers} == {topics.CELL_FRAME}
+            elif conn.topic == topics.DIAGNOSTICS:
+                assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == ns
+                assert len(msg.status) == n + 1
             else:
                 assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == ns
                 assert msg.header.frame_id == topics.CELL_FRAME
                 if conn.msgtype == topics.BATTERY_STATE:
                     assert 0.0 < msg.percentage <= 1.0
-    assert seen[topics.X2] == 400 and seen[topics.UAV_POSE] == 40
+    assert seen[topics.X2] == 400 and seen[topics.UAV_POSE] == 40 == seen[topics.SCENE]
 
 
 def test_mcap_ros2_decoder_reads_with_definitions_from_the_bag(paper_bag: Path) -> None:
@@ -191,7 +201,8 @@ def test_metadata_yaml_has_what_jazzy_ros2_bag_info_reads(paper_bag: Path) -> No
                 "compression_format", "compression_mode", "files", "custom_data",
                 "ros_distro"):
         assert key in info, key
-    assert info["starting_time"]["nanoseconds_since_epoch"] == ros_time_ns(0, PAPER.start_time)
+    assert info["starting_time"]["nanoseconds_since_epoch"] == ros_time_ns(0, PAPER.start_time,
+                                                                          run_span(small()))
     assert info["duration"]["nanoseconds"] > 0
     by_topic = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
     assert set(by_topic) == set(topics.all_topics(PAPER.ue_count))
@@ -216,7 +227,8 @@ def test_offered_qos_is_what_the_nodes_offer() -> None:
     expected = {r.topic: PROTOCOL_QOS for r in topics.protocol_topics(n)}
     expected[topics.FRAME_METRICS] = TELEMETRY_QOS
     expected[topics.CLOCK] = CLOCK_QOS
-    for t in (topics.UAV_POSE, topics.UAV_BATTERY, *(topics.ue_pose_topic(i) for i in range(n))):
+    for t in (topics.UAV_POSE, topics.UAV_BATTERY, *(topics.ue_pose_topic(i) for i in range(n)),
+              topics.SCENE, topics.DIAGNOSTICS):
         expected[t] = TELEMETRY_QOS
     assert set(expected) == set(topics.all_topics(n))
     for topic, profile in expected.items():
@@ -228,10 +240,15 @@ def test_offered_qos_is_what_the_nodes_offer() -> None:
     assert offered_qos("/elsewhere", n) == []
 
 
-def test_fast_write_path_writes_what_rosbags_writes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("forced", [False, True], ids=["hook", "fallback"])
+def test_fast_write_path_writes_what_rosbags_writes(tmp_path: Path, forced: bool) -> None:
+    import contextlib
+
     import numpy as np
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
+
+    from unvail.bags import rosbags_compat
 
     # GIVEN messages of three topics, times out of order, > 1 MB (several chunks)
     rng = np.random.default_rng(0)
@@ -240,7 +257,10 @@ def test_fast_write_path_writes_what_rosbags_writes(tmp_path: Path) -> None:
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     # WHEN BagWriter and rosbags' own Writer write them
-    with BagWriter(tmp_path / "a" / "bag", custom_data={"k": "v"}) as ours:
+    assert rosbags_compat.available()   # rosbags 0.11.9 (pinned) takes the hook
+    block = rosbags_compat.forced_fallback() if forced else contextlib.nullcontext()
+    with block, BagWriter(tmp_path / "a" / "bag", custom_data={"k": "v"}) as ours:
+        assert ours.fast is not forced
         conns = [ours.add_topic(f"/t{i}", topics.FLOAT64_MULTI_ARRAY) for i in range(3)]
         for i, ns, data in msgs:
             ours.write(conns[i], ns, data)
@@ -364,7 +384,7 @@ def test_interrupted_run_leaves_a_bag_that_opens(tmp_path: Path, engine: str,
 
 
 def test_direct_bag_writer_rejects_bad_telemetry_period(tmp_path: Path) -> None:
-    from unvail.bag import BagError
+    from unvail.bags.errors import BagError
 
     with pytest.raises(BagError, match="telemetry_period = -1"):
         DirectBagWriter(tmp_path / "bag", small(), telemetry_period=-1)
@@ -378,3 +398,36 @@ def test_same_seed_same_bag_bytes(tmp_path: Path) -> None:
                      bag=tmp_path / name / "bag")
     assert (tmp_path / "a/bag/bag.mcap").read_bytes() == (tmp_path / "b/bag/bag.mcap").read_bytes()
     shutil.rmtree(tmp_path / "a")
+
+
+def test_rosbags_fallback_gives_the_same_direct_bag(tmp_path: Path) -> None:
+    from unvail.bags import rosbags_compat
+
+    # GIVEN one direct-engine run recorded with the rosbags hook and with its public fallback
+    cfg = PAPER.replace(events_per_frame=200, frames=2, runs=1)
+    run_scenario(cfg, engine="direct", bag=tmp_path / "hook" / "bag", telemetry_period=7)
+    with rosbags_compat.forced_fallback():
+        assert not rosbags_compat.active()
+        run_scenario(cfg, engine="direct", bag=tmp_path / "public" / "bag", telemetry_period=7)
+    assert rosbags_compat.active()
+    # THEN the bags are the same bytes
+    for name in ("bag.mcap", "metadata.yaml"):
+        assert (tmp_path / "hook/bag" / name).read_bytes() == \
+            (tmp_path / "public/bag" / name).read_bytes()
+
+
+def test_rosbags_compat_is_the_only_module_with_rosbags_private_hooks() -> None:
+    import re
+
+    # GIVEN the source / THEN only rosbags_compat reaches into rosbags' writer internals
+    private = re.compile(r"\.storage\b|close_chunk|channel_stats|\.chunk\b|storage_mcap|"
+                         r"min_timestamp|max_timestamp")
+    offenders = []
+    for path in sorted((Path(__file__).resolve().parents[1] / "src").rglob("*.py")):
+        text = path.read_text(encoding="utf-8")
+        if path.name == "rosbags_compat.py" or "rosbags" not in text:
+            continue
+        for i, line in enumerate(text.splitlines(), 1):
+            if private.search(line) and not line.lstrip().startswith("#"):
+                offenders.append(f"{path}:{i}: {line.strip()}")
+    assert offenders == []

@@ -10,15 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unvail.bag import BagWriter, bag_custom_data
-from unvail.dataset import (
-    BagContentError,
-    BagReadError,
-    OutputExistsError,
-    convert_bags,
-    samples_from_bags,
-)
-from unvail.runner import run_scenario
+from unvail.bags.errors import BagContentError, BagReadError
+from unvail.bags.files import bag_custom_data
+from unvail.bags.writer import BagWriter
+from unvail.data.convert import OutputExistsError, convert_bags, samples_from_bags
+from unvail.experiments.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, ScenarioConfig
 from unvail_model.expert import expert_ue
 from unvail_model.orbit import movement_rule
@@ -59,7 +55,7 @@ def test_samples_rederive_the_expert_on_every_sample(bags: dict, name: str) -> N
     # THEN every sample's state gives the recorded action under the expert's rule
     agree = 0
     for q, active, sector, sectors, ue, move in zip(
-            s.queue_lengths.tolist(), s.active_ue.tolist(), s.uav_sector.tolist(),
+            s.queue_lengths.tolist(), s.active_ue.tolist(), s.uav_sector_before.tolist(),
             s.ue_sectors.tolist(), s.ue.tolist(), s.move.tolist(), strict=True):
         k = expert_ue(q, active, cfg.queue_limit, cfg.overflow_margin, cfg.service_threshold)
         agree += k == ue and movement_rule(sector, sectors[k], cfg.sector_count) == move
@@ -205,7 +201,7 @@ def test_not_an_mcap(tmp_path: Path) -> None:
 
 
 def test_corrupt_chunk_and_corrupt_record(bags: dict, tmp_path: Path) -> None:
-    from unvail.dataset import read_mcap_summary
+    from unvail.bags.mcap import read_mcap_summary
 
     src = bags["base"] / "test/test.mcap"
     summary = read_mcap_summary(src)
@@ -309,3 +305,27 @@ def test_cli_dataset(bags: dict, tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "300 samples of 5 UEs from 1 bag(s), runs [2]" in printed
     assert main(["dataset", str(tmp_path / "missing"), "--out", str(tmp_path / "x.npz")]) == 2
     assert "missing does not exist" in capsys.readouterr().err
+
+
+def test_columns_take_positions_from_the_record_definition() -> None:
+    from unvail.data.convert import _Columns
+
+    # GIVEN a record whose fields sit elsewhere than in today's X2 layout (a field added)
+    fields = ("run", "frame", "event", "time", "new_field", "ue_count", "queue_length_0",
+              "queue_length_1", "sector_0", "sector_1", "dropped")
+    record = topics.Record(topics.X2, fields)
+    cols = _Columns(2, record, 2, {"run": (np.int32, "run"), "event": (np.int32, "event"),
+                                   "queue_lengths": (np.int16, "queue_length_*"),
+                                   "ue_sectors": (np.int8, "sector_*")})
+    values = np.array([[3, 0, 7, 0.5, 99, 2, 10, 11, 20, 21, 0],
+                       [3, 0, 8, 0.6, 99, 2, 12, 13, 22, 23, 0]], dtype=np.float64)
+    cols.add(values, "test", topics.X2)
+    # THEN every column is read from its field, whatever its position
+    assert cols.columns == 10
+    assert cols.cols["queue_lengths"].tolist() == [[10, 11], [12, 13]]
+    assert cols.cols["ue_sectors"].tolist() == [[20, 21], [22, 23]]
+    assert cols.key.tolist() == [(3 << 32) + 7, (3 << 32) + 8]
+    # AND per-UE fields that do not follow each other are refused
+    with pytest.raises(ValueError, match="follow each other"):
+        topics.Record(topics.X2, ("queue_length_0", "x", "queue_length_1")).span(
+            "queue_length", 2)

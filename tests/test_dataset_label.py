@@ -8,42 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from unvail.bags.errors import BagContentError
 from unvail.cli import main
-from unvail.dataset import (
-    BagContentError,
-    expert_labels,
-    relabel_with_expert,
-    samples_from_bags,
-)
-from unvail.runner import run_scenario
+from unvail.data.convert import samples_from_bags
+from unvail.experiments.runner import run_scenario
 from unvail_model import PAPER
 from unvail_model.expert import expert_ue
 from unvail_model.orbit import movement_rule
-from unvail_model.samples import load_samples
+from unvail_model.samples import DatasetError, load_samples
 from unvail_policy import MaxQueuePolicy
+from unvail_policy.dagger import relabel_with_expert
 
 CFG = PAPER.replace(events_per_frame=150, frames=2, runs=1)
-
-
-def test_vectorised_expert_equals_the_rule() -> None:
-    # GIVEN random states dense in ties and near the thresholds (75, 160, empty queues)
-    rng = np.random.default_rng(7)
-    n = 20_000
-    q = rng.integers(0, 201, (n, 5))
-    q[::3, 1] = q[::3, 2]                                   # ties
-    q[1::5] = rng.integers(70, 80, (len(q[1::5]), 5))       # around the threshold 75
-    q[2::7] = rng.integers(155, 166, (len(q[2::7]), 5))     # around 200 - 40
-    q[3::11, 0] = 0
-    active = rng.integers(-1, 5, n)
-    # WHEN labelled in one call, THEN every label is expert_ue's
-    got = expert_labels(q, active, queue_limit=200, overflow_margin=40, service_threshold=75)
-    want = [expert_ue(list(row), int(a)) for row, a in zip(q.tolist(), active, strict=True)]
-    assert got.dtype == np.int8 and got.tolist() == want
-    # AND other thresholds are honoured
-    got = expert_labels(q, active, queue_limit=200, overflow_margin=10, service_threshold=30)
-    want = [expert_ue(list(row), int(a), 200, 10, 30)
-            for row, a in zip(q.tolist(), active, strict=True)]
-    assert got.tolist() == want
 
 
 @pytest.fixture(scope="module")
@@ -58,12 +34,12 @@ def test_expert_labels_replace_the_recorded_decisions(learner_bag: Path) -> None
     recorded = samples_from_bags([learner_bag])
     labelled = samples_from_bags([learner_bag], label="expert")
     # THEN the states are the recorded ones
-    for name in ("queue_lengths", "active_ue", "uav_sector", "ue_sectors", "run", "event"):
+    for name in ("queue_lengths", "active_ue", "uav_sector_before", "ue_sectors", "run", "event"):
         assert np.array_equal(getattr(recorded, name), getattr(labelled, name)), name
     # AND each action is the expert's on that state (UE by the rule, move by the movement rule)
     for q, a, sector, sectors, ue, move in zip(
             labelled.queue_lengths.tolist(), labelled.active_ue.tolist(),
-            labelled.uav_sector.tolist(), labelled.ue_sectors.tolist(),
+            labelled.uav_sector_before.tolist(), labelled.ue_sectors.tolist(),
             labelled.ue.tolist(), labelled.move.tolist(), strict=True):
         k = expert_ue(q, a)
         assert (ue, move) == (k, movement_rule(sector, sectors[k], 36))
@@ -83,7 +59,7 @@ def test_relabelling_the_expert_changes_nothing(tmp_path: Path) -> None:
     r = samples_from_bags([bag])
     assert np.array_equal(s.ue, r.ue) and np.array_equal(s.move, r.move)
     assert s.provenance["label"]["recorded_agreement"] == 1.0
-    with pytest.raises(BagContentError, match="queue_limit"):
+    with pytest.raises(DatasetError, match="queue_limit"):
         relabel_with_expert(r, CFG.replace(queue_limit=150, overflow_margin=10,
                                            service_threshold=50))
 

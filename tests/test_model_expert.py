@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from unvail_model import NO_ACTIVE_UE, PAPER, ExpertPolicy, Observation, expert_ue
-from unvail_model.expert import argmax_lowest
-from unvail_model.orbit import HOVER, MOVE_CCW, MOVE_CW, movement_rule
+from unvail_model.expert import argmax_lowest, expert_ue_batch
+from unvail_model.orbit import HOVER, MOVE_CCW, MOVE_CW, movement_rule, movement_rule_batch
 
 
 def spec_expert(q: list[int], p: int, limit: int = 200, margin: int = 40,
@@ -123,3 +123,37 @@ def test_expert_policy_uses_the_scenario_after_reset() -> None:
     # WHEN UE 1 nears overflow / THEN UE 1, at the tie distance 4 of 8 sectors: ccw (0 < 4)
     k, m = policy.decide(Observation((5, 9), sc.ue_sectors, 0, 0, 3))
     assert (k, m) == (1, movement_rule(0, 4, 8)) == (1, MOVE_CCW)
+
+
+def test_vectorised_expert_equals_the_rule() -> None:
+    # GIVEN random states dense in ties and near the thresholds (75, 160, empty queues)
+    rng = np.random.default_rng(7)
+    n = 20_000
+    q = rng.integers(0, 201, (n, 5))
+    q[::3, 1] = q[::3, 2]                                   # ties
+    q[1::5] = rng.integers(70, 80, (len(q[1::5]), 5))       # around the threshold 75
+    q[2::7] = rng.integers(155, 166, (len(q[2::7]), 5))     # around 200 - 40
+    q[3::11, 0] = 0
+    active = rng.integers(-1, 5, n)
+    # WHEN labelled in one call, THEN every label is expert_ue's
+    got = expert_ue_batch(q, active, queue_limit=200, overflow_margin=40, service_threshold=75)
+    want = [expert_ue(list(row), int(a)) for row, a in zip(q.tolist(), active, strict=True)]
+    assert got.dtype == np.int8 and got.tolist() == want
+    # AND other thresholds are honoured
+    got = expert_ue_batch(q, active, queue_limit=200, overflow_margin=10, service_threshold=30)
+    want = [expert_ue(list(row), int(a), 200, 10, 30)
+            for row, a in zip(q.tolist(), active, strict=True)]
+    assert got.tolist() == want
+    # AND an empty batch gives an empty answer
+    assert expert_ue_batch(q[:0], active[:0], queue_limit=200, overflow_margin=40,
+                           service_threshold=75).shape == (0,)
+
+
+def test_vectorised_movement_rule_equals_the_rule() -> None:
+    # every (UAV sector, UE sector) pair of 36 and of 8 sectors, in one call each
+    for sectors in (36, 8):
+        uav, ue = np.meshgrid(np.arange(sectors), np.arange(sectors))
+        got = movement_rule_batch(uav.ravel(), ue.ravel(), sectors)
+        want = [movement_rule(int(a), int(b), sectors)
+                for a, b in zip(uav.ravel(), ue.ravel(), strict=True)]
+        assert got.tolist() == want

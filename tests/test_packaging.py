@@ -27,7 +27,7 @@ from packaging.version import Version
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ROS_PACKAGES = (  # same order as in conftest.py
     "unvail_model", "unvail_ros", "unvail_policy", "unvail_ue", "unvail_bs", "unvail_uav",
-    "unvail",
+    "unvail_teleop", "unvail",
 )
 
 # (package, executable, "module:function") — what `ros2 run <package> <executable>` starts.
@@ -35,7 +35,8 @@ EXECUTABLES = (
     ("unvail_ue", "ue_node", "unvail_ue.ue_node:main"),
     ("unvail_bs", "bs_node", "unvail_bs.bs_node:main"),
     ("unvail_uav", "uav_node", "unvail_uav.uav_node:main"),
-    ("unvail", "recorder_node", "unvail.recorder_node:main"),
+    ("unvail_teleop", "teleop_node", "unvail_teleop.teleop_node:main"),
+    ("unvail", "recorder_node", "unvail.bags.recorder_node:main"),
     ("unvail", "unvail", "unvail.cli:main"),
 )
 

@@ -10,7 +10,13 @@ from pathlib import Path
 import pytest
 
 from unvail.cli import main
-from unvail.pipeline import DEMO, REPRODUCE, PipelineConfig, PipelineError, prepare_out_dir
+from unvail.experiments.pipeline import (
+    DEMO,
+    REPRODUCE,
+    PipelineConfig,
+    PipelineError,
+    prepare_out_dir,
+)
 
 
 @pytest.mark.ros

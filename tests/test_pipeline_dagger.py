@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from unvail.cli import main
-from unvail.pipeline import DEMO, REPRODUCE, PipelineError
+from unvail.experiments.pipeline import DEMO, REPRODUCE, PipelineError
+from unvail_policy.errors import PolicyError
 
 
 def test_pipeline_with_dagger_direct(tmp_path: Path, tiny_config: Path,
@@ -29,11 +30,11 @@ def test_pipeline_with_dagger_direct(tmp_path: Path, tiny_config: Path,
         assert (out / "data" / "dagger_full" / f"round_{i}.npz").exists()
     p = json.loads((out / "pipeline.json").read_text())
     d = p["training"]["full"]["dagger"]
-    assert [r["iteration"] for r in d["rounds"]] == [1, 2, 3]
+    assert [r["round"] for r in d["rounds"]] == [1, 2, 3]
     # AND the learner ran on fresh runs: not the training (0, 1) or test (2) runs, not the
     # evaluation runs (from 1000), a new one each round
     assert [r["runs"] for r in d["rounds"]] == [[100], [101], [102]]
-    assert p["config"]["dagger_iterations"] == 2
+    assert p["config"]["dagger_rounds"] == 2
     # AND the evaluation and the report say what DAgger did
     m = json.loads((out / "eval_full" / "metrics.json").read_text())
     # (200 visited states and, by default, one perturbed copy of each)
@@ -45,18 +46,18 @@ def test_pipeline_with_dagger_direct(tmp_path: Path, tiny_config: Path,
 
 
 def test_dagger_options_of_the_embedded_configs() -> None:
-    assert DEMO.dagger_iterations >= 1 and REPRODUCE.dagger_iterations >= 1
+    assert DEMO.dagger_rounds >= 1 and REPRODUCE.dagger_rounds >= 1
     assert "DAgger round(s)" in REPRODUCE.describe()
     assert "(+ 1 perturbed copy per state)" in REPRODUCE.describe()
     assert DEMO.dagger().augment == REPRODUCE.dagger().augment == 1
-    assert DEMO.replace(dagger_iterations=0).dagger() is None
-    assert DEMO.dagger().iterations == DEMO.dagger_iterations
+    assert DEMO.replace(dagger_rounds=0).dagger() is None
+    assert DEMO.dagger().rounds == DEMO.dagger_rounds
     with pytest.raises(PipelineError, match="dagger_runs"):
         DEMO.replace(dagger_runs=0)
 
 
 def test_dagger_learner_runs_are_fresh_and_below_the_evaluation_runs() -> None:
-    from unvail.pipeline import DAGGER_FIRST_RUN, dagger_learner_runs
+    from unvail_policy.dagger import DAGGER_FIRST_RUN, dagger_learner_runs
 
     # GIVEN 4 rounds of 50 runs (and the final measurement) after 12 expert runs
     runs = dagger_learner_runs(4, 50, after=12, before=1000)
@@ -65,5 +66,5 @@ def test_dagger_learner_runs_are_fresh_and_below_the_evaluation_runs() -> None:
     # AND they start after the expert's runs when those reach past it
     assert dagger_learner_runs(1, 2, after=500, before=1000) == range(500, 504)
     # AND runs that would reach the evaluation runs are refused, naming the fix
-    with pytest.raises(PipelineError, match="reach the evaluation runs from 1000"):
+    with pytest.raises(PolicyError, match="reach the evaluation runs from 1000"):
         dagger_learner_runs(9, 100, after=12, before=1000)

@@ -32,7 +32,7 @@ def states() -> Samples:
 
 def _obs(s: Samples, i: int) -> Observation:
     return Observation(tuple(int(v) for v in s.queue_lengths[i]), PAPER.ue_sectors,
-                       int(s.uav_sector[i]), int(s.active_ue[i]), int(s.event[i]))
+                       int(s.uav_sector_before[i]), int(s.active_ue[i]), int(s.event[i]))
 
 
 def test_decisions_equal_the_torch_argmax(model: TrainedModel, states: Samples) -> None:
@@ -51,7 +51,7 @@ def test_decisions_equal_the_torch_argmax(model: TrainedModel, states: Samples) 
     assert [m for _, m in one_by_one] == move_batch.tolist()
     for i in range(0, len(states), 50):
         k, m = one_by_one[i]
-        assert m == movement_rule(int(states.uav_sector[i]), PAPER.ue_sectors[k], 36)
+        assert m == movement_rule(int(states.uav_sector_before[i]), PAPER.ue_sectors[k], 36)
     with torch.no_grad():
         z = model.network(x[:20]).numpy()
     assert np.allclose(policy.logits_batch(x[:20].numpy()), z, atol=1e-5)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from unvail.cli import main
-from unvail.pipeline import BagCollector
+from unvail.experiments.collector import BagCollector
 from unvail_model import PAPER
 from unvail_model.samples import Samples, expert_samples, load_samples, save_samples
 from unvail_policy import PolicyError, load_checkpoint
@@ -48,13 +48,13 @@ def test_dagger_loop_aggregates_and_reports_agreement(
         demos: tuple[Samples, Samples], tmp_path: Path) -> None:
     # GIVEN the bag collector on the training runs 0 and 1 (1 run of 2 frames per round)
     collector = BagCollector(SC, tmp_path / "dagger", runs=1, frames=2, learner_runs=[0, 1])
-    cfg = DaggerConfig(iterations=2, runs=1, frames=2, epochs=1)
+    cfg = DaggerConfig(rounds=2, runs=1, frames=2, epochs=1)
     result = dagger(demos[0], collect=collector, config=cfg,
                     train_config=TrainConfig(epochs=1, batch_size=64),
                     test_samples=demos[1], progress=False, runs_of=collector.runs_of)
     # THEN 2 trained rounds and a final measurement, on the training runs in turn
     rounds = result.rounds
-    assert [r.iteration for r in rounds] == [1, 2, 3]
+    assert [r.round for r in rounds] == [1, 2, 3]
     assert [r.runs for r in rounds] == [[0], [1], [0]]
     n = len(demos[0])
     assert [r.total_samples for r in rounds] == [n + 200, n + 400, 0]
@@ -65,21 +65,21 @@ def test_dagger_loop_aggregates_and_reports_agreement(
     for i in (1, 2, 3):
         s = load_samples(tmp_path / "dagger" / f"round_{i}.npz")
         assert s.provenance["label"]["source"] == "expert"
-        assert s.provenance["dagger"]["iteration"] == i
+        assert s.provenance["dagger"]["round"] == i
     assert not list((tmp_path / "dagger").glob("*_bag_*"))
     summary = result.summary()
     assert summary["samples_added"] == 400
     assert summary["final_agreement"] == rounds[-1].agreement
-    assert result.model.provenance["dagger"]["rounds"][0]["iteration"] == 1
+    assert result.model.provenance["dagger"]["rounds"][0]["round"] == 1
 
 
 def test_dagger_refuses_unlabelled_samples(demos: tuple[Samples, Samples]) -> None:
     with pytest.raises(PolicyError, match="labelled by the expert"):
         dagger(demos[0], collect=lambda model, it: demos[1],
-               config=DaggerConfig(iterations=1, epochs=1),
+               config=DaggerConfig(rounds=1, epochs=1),
                train_config=TrainConfig(epochs=1, batch_size=64), progress=False)
-    with pytest.raises(PolicyError, match="iterations"):
-        DaggerConfig(iterations=-1)
+    with pytest.raises(PolicyError, match="rounds"):
+        DaggerConfig(rounds=-1)
 
 
 def test_train_cli_with_dagger(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -98,9 +98,9 @@ def test_train_cli_with_dagger(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "DAgger" in capsys.readouterr().out
     # THEN the checkpoint is DAgger's, with its rounds in metrics.json and dagger.json
     metrics = json.loads((out / "metrics.json").read_text())
-    assert [r["iteration"] for r in metrics["dagger"]["rounds"]] == [1, 2]
+    assert [r["round"] for r in metrics["dagger"]["rounds"]] == [1, 2]
     assert json.loads((out / "dagger.json").read_text()) == metrics["dagger"]
-    assert load_checkpoint(out).provenance["dagger"]["config"]["iterations"] == 1
+    assert load_checkpoint(out).provenance["dagger"]["config"]["rounds"] == 1
     rows = list(csv.DictReader((out / "history.csv").open()))
     assert [r["dagger_round"] for r in rows] == ["0", "1"]
     assert (out / "dagger" / "round_1.npz").exists()
@@ -113,10 +113,10 @@ def test_train_cli_with_dagger(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_perturbed_states_are_labelled_by_the_expert(demos: tuple[Samples, Samples]) -> None:
-    from unvail.dataset import perturbed_states
     from unvail_model import rng as rngs
     from unvail_model.expert import expert_ue
     from unvail_model.orbit import movement_rule
+    from unvail_policy.dagger import perturbed_states
 
     base = demos[0]
     a = perturbed_states(base, SC, copies=2, rng=rngs.stream(0, 0, rngs.PERTURB))
@@ -134,7 +134,7 @@ def test_perturbed_states_are_labelled_by_the_expert(demos: tuple[Samples, Sampl
         k = expert_ue(q, int(a.active_ue[i]), SC.queue_limit, SC.overflow_margin,
                       SC.service_threshold)
         assert a.ue[i] == k
-        assert a.move[i] == movement_rule(int(a.uav_sector[i]), int(a.ue_sectors[i, k]), 36)
+        assert a.move[i] == movement_rule(int(a.uav_sector_before[i]), int(a.ue_sectors[i, k]), 36)
     assert len(perturbed_states(base, SC, copies=0, rng=rngs.stream(0, 0, 1))) == 0
 
 
@@ -142,7 +142,7 @@ def test_collector_adds_perturbed_copies(demos: tuple[Samples, Samples], tmp_pat
     collector = BagCollector(SC, tmp_path / "dagger", runs=1, frames=2, learner_runs=[0, 1],
                              augment=1)
     result = dagger(demos[0], collect=collector,
-                    config=DaggerConfig(iterations=1, runs=1, frames=2, epochs=1, augment=1),
+                    config=DaggerConfig(rounds=1, runs=1, frames=2, epochs=1, augment=1),
                     train_config=TrainConfig(epochs=1, batch_size=64), progress=False)
     first = result.rounds[0]
     # the round's agreement is the visited states'; the copies are trained on besides them
@@ -152,3 +152,26 @@ def test_collector_adds_perturbed_copies(demos: tuple[Samples, Samples], tmp_pat
     s = load_samples(tmp_path / "dagger" / "round_1.npz")
     assert s.provenance["perturbed_copies"] == {"copies": 1, "samples": 200}
     assert s.provenance["label"]["samples"] == 200
+
+
+def test_plan_checks_the_scenario_and_allocates_fresh_runs(
+        demos: tuple[Samples, Samples]) -> None:
+    from unvail_policy.dagger import DAGGER_FIRST_RUN, plan_dagger
+
+    cfg = DaggerConfig(rounds=2, runs=3, frames=0, augment=2)
+    # GIVEN demonstrations of runs 0-1 and a test set of run 2 in scenario SC
+    plan = plan_dagger(cfg, demos[0], SC, before=1000, test_samples=demos[1])
+    # THEN (2 rounds + the final measurement) x 3 fresh runs from 100, the data set's frames
+    assert plan.learner_runs == tuple(range(DAGGER_FIRST_RUN, DAGGER_FIRST_RUN + 9))
+    assert (plan.frames, plan.runs_per_round, plan.augment) == (2, 3, 2)
+    # AND a test set reaching past 100 pushes them after it
+    late = plan_dagger(cfg, demos[0], SC, before=1000,
+                       test_samples=expert_samples(SC, [150], 1))
+    assert late.learner_runs[0] == 151
+    # AND another seed, UE count or queue limit is refused, naming the setting
+    for other, what in ((SC.replace(seed=5), "seed"), (SC.replace(queue_limit=150,
+                         overflow_margin=10, service_threshold=50), "queue_limit")):
+        with pytest.raises(PolicyError, match=what):
+            plan_dagger(cfg, demos[0], other, before=1000, where="--config x.yaml")
+    with pytest.raises(PolicyError, match="reach the evaluation runs"):
+        plan_dagger(cfg, demos[0], SC, before=105)

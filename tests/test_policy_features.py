@@ -23,7 +23,7 @@ def samples() -> Samples:
 
 def _observation(s: Samples, i: int) -> Observation:
     return Observation(tuple(int(v) for v in s.queue_lengths[i]),
-                       tuple(int(v) for v in s.ue_sectors[i]), int(s.uav_sector[i]),
+                       tuple(int(v) for v in s.ue_sectors[i]), int(s.uav_sector_before[i]),
                        int(s.active_ue[i]), int(s.event[i]))
 
 

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from rosbags.highlevel import AnyReader
 
-from unvail.runner import run_scenario
+from unvail.experiments.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy
 
 pytestmark = pytest.mark.ros
@@ -62,7 +62,7 @@ def test_recorder_records_a_topic_list_and_discovers_foreign_topics(
     from rclpy.parameter import Parameter
     from std_msgs.msg import String
 
-    from unvail.recorder_node import BagRecorderNode
+    from unvail.bags.recorder_node import BagRecorderNode
     from unvail_ros.qos import RECORDER_QOS
 
     context = Context()
@@ -113,7 +113,7 @@ def test_recorder_all_topics_mode_records_what_appears(tmp_path: Path,
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from unvail.recorder_node import BagRecorderNode
+    from unvail.bags.recorder_node import BagRecorderNode
 
     context = Context()
     rclpy.init(context=context)
@@ -198,14 +198,16 @@ def test_recorder_process_records_the_graph_and_closes_on_signal(
     cfg = PAPER.replace(events_per_frame=100, frames=2, runs=1, seed=2)
     bag = tmp_path / "bag"
     # GIVEN the recorder as its own process, like `ros2 run unvail recorder_node`
-    cmd = [sys.executable, "-m", "unvail.recorder_node", "--ros-args",
+    cmd = [sys.executable, "-m", "unvail.bags.recorder_node", "--ros-args",
            "--params-file", str(REPO / "config/paper.yaml"),
            "-p", f"bag_path:={bag}", "-p", "status_period:=0.05",
            "-p", "events_per_frame:=100", "-p", "frames:=2", "-p", "runs:=1", "-p", "seed:=2"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     lines = _Lines(proc)
     try:
-        lines.wait_for(r"recording 31 topics")
+        from unvail_ros.topics import all_topics
+
+        lines.wait_for(rf"recording {len(all_topics(cfg.ue_count))} topics")  # the graph's
         # WHEN the graph runs in this process (the BS waits for the recorder to match)
         context = Context()
         rclpy.init(context=context)
@@ -251,7 +253,7 @@ def test_recorder_process_records_the_graph_and_closes_on_signal(
             assert len(b_got) - len(b_want) < 4 and len(b_got) % 4 == 0, topic
     assert (bag / "metadata.yaml").is_file()
     # AND it converts to the direct engine's data set
-    from unvail.dataset import samples_from_bags
+    from unvail.data.convert import samples_from_bags
     from unvail_model.samples import ARRAY_FIELDS
 
     a, b = samples_from_bags([bag]), samples_from_bags([tmp_path / "direct"])
@@ -261,7 +263,7 @@ def test_recorder_process_records_the_graph_and_closes_on_signal(
 def test_recorder_main_reports_an_existing_bag(tmp_path: Path, ros_domain_id: int) -> None:
     (tmp_path / "bag").mkdir()
     proc = subprocess.run(
-        [sys.executable, "-m", "unvail.recorder_node", "--ros-args", "-p",
+        [sys.executable, "-m", "unvail.bags.recorder_node", "--ros-args", "-p",
          f"bag_path:={tmp_path / 'bag'}"], capture_output=True, text=True, timeout=60,
         env={**os.environ})
     assert proc.returncode == 2

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from unvail.evaluate import evaluate_model, write_evaluation
-from unvail.report import PAPER_RESULTS, ReportError, render_figures, write_report
+from unvail.experiments.evaluate import evaluate_model, write_evaluation
+from unvail.report.report import PAPER_RESULTS, ReportError, render_figures, write_report
 from unvail_model import PAPER
 from unvail_model.samples import expert_samples, save_samples
 
@@ -75,7 +75,7 @@ def test_report_without_metrics_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_run_ranges_compress_consecutive_runs() -> None:
-    from unvail.tables import run_ranges
+    from unvail.report.tables import run_ranges
 
     assert run_ranges([0, 1, 2, 5, *range(100, 150)]) == "0-2, 5, 100-149"
     assert run_ranges([7]) == "7" and run_ranges([]) == ""

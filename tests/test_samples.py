@@ -45,7 +45,7 @@ def test_samples_from_records_match_the_events(samples: Samples) -> None:
         assert getattr(s, name).dtype == dtype, name
     assert s.queue_lengths.tolist() == [list(r.queue_lengths) for r in records]
     assert s.active_ue.tolist() == [r.active_ue for r in records]
-    assert s.uav_sector.tolist() == [r.uav_sector_before for r in records]
+    assert s.uav_sector_before.tolist() == [r.uav_sector_before for r in records]
     assert s.ue.tolist() == [r.ue for r in records]
     assert s.move.tolist() == [r.move for r in records]
     assert s.event.tolist() == [r.event for r in records]
@@ -61,7 +61,7 @@ def test_distances_are_sector_distance(samples: Samples) -> None:
     assert d.shape == (len(samples), samples.ue_count)
     for i in range(0, len(samples), 37):
         for u in range(samples.ue_count):
-            assert d[i, u] == sector_distance(int(samples.uav_sector[i]),
+            assert d[i, u] == sector_distance(int(samples.uav_sector_before[i]),
                                               int(samples.ue_sectors[i, u]), 36)
 
 
@@ -134,6 +134,25 @@ def test_newer_format_version_is_refused(tmp_path: Path, samples: Samples) -> No
     np.savez(path, **arrays)
     with pytest.raises(DatasetError, match=r"format version 99"):
         load_samples(path)
+
+
+def test_format_version_1_still_loads(tmp_path: Path, samples: Samples) -> None:
+    import json
+
+    # GIVEN a data set as version 1 wrote it (the UAV's sector before the move as `uav_sector`)
+    arrays = {name: getattr(samples, name) for name in ARRAY_FIELDS}
+    arrays["uav_sector"] = arrays.pop("uav_sector_before")
+    meta = {**samples.metadata(), "format_version": 1}
+    arrays["metadata"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "v1.npz", **arrays)
+    # THEN it loads with today's names and values
+    old = load_samples(tmp_path / "v1.npz")
+    assert np.array_equal(old.uav_sector_before, samples.uav_sector_before)
+    assert all(np.array_equal(getattr(old, f), getattr(samples, f)) for f in ARRAY_FIELDS)
+    # AND today's files carry the new name and version 2
+    with np.load(save_samples(tmp_path / "v2.npz", samples)) as npz:
+        assert "uav_sector_before" in npz.files and "uav_sector" not in npz.files
+        assert json.loads(npz["metadata"].tobytes())["format_version"] == 2
 
 
 def test_validation_rejects_bad_shapes_and_values(samples: Samples) -> None:

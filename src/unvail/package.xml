@@ -31,6 +31,7 @@
   <exec_depend>unvail_bs</exec_depend>
   <exec_depend>unvail_uav</exec_depend>
   <exec_depend>unvail_policy</exec_depend>
+  <exec_depend>unvail_teleop</exec_depend>
   <!-- Run dependencies without a rosdep key, installed by pip from requirements.txt:
        rosbags, mcap, mcap-ros2-support, lz4 and backports.zstd (bag chunk decompression). -->
 

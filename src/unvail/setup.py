@@ -36,7 +36,7 @@ setup(
     description=" ".join(MANIFEST.findtext("description").split()),
     license=MANIFEST.findtext("license"),
     entry_points={"console_scripts": [
-        "recorder_node = unvail.recorder_node:main",
+        "recorder_node = unvail.bags.recorder_node:main",
         "unvail = unvail.cli:main",
     ]},
 )

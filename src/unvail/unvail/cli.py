@@ -20,6 +20,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("unvail.commands.evaluate", "closed-loop evaluation of a policy vs the expert"),
     "demo": ("unvail.commands.demo", "the whole pipeline on a small embedded default"),
     "reproduce": ("unvail.commands.reproduce", "the whole pipeline at the paper's full scale"),
+    "sweep": ("unvail.commands.sweep", "every policy across loads and rate assignments, with CIs"),
+    "train-grid": ("unvail.commands.train_grid", "one learner for every load (DAgger on a grid)"),
+    "demonstrate": ("unvail.commands.demonstrate", "fly the UAV yourself; the run becomes a bag"),
+    "launch": ("unvail.commands.launch", "run every node in its own process (like ros2 run)"),
+    "bag": ("unvail.commands.bag", "bag tools: recover a bag whose writer was killed"),
 }
 
 

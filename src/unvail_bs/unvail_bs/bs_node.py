@@ -9,6 +9,19 @@ polls it keeps each buffer's length from the last report minus the packets relay
 runs ``runs`` runs of ``frames`` frames, starting once every protocol topic is matched.
 
     ros2 run unvail_bs bs_node --ros-args --params-file config/paper.yaml -p output_dir:=out
+
+Faults (``unvail_bs.faults``, docs/faults.md): a UE, the UAV or a recorder that dies or stops
+answering is noticed by DDS liveliness, by a new writer (a restarted node) or after
+``response_timeout`` wall seconds without progress; the BS logs the node it waited for with run,
+frame and event, holds the graph, and waits up to ``rejoin_timeout`` seconds for the node to
+come back, then re-runs the interrupted run from its first event (its frames equal an
+undisturbed run's; ``frames.csv`` is rewritten without the aborted attempt's rows). ``resume``
+continues an ``output_dir`` of a BS that was killed after its last completed run.
+
+Exit codes: 0 every run ran (or ended on an empty battery); 2 a parameter is invalid; 3 the
+graph never became ready within ``discovery_timeout``; 4 a node was lost mid-run and did not
+come back within ``rejoin_timeout`` (``summary.json``: ``"failure"`` names it; ``frames.csv``
+keeps every finished frame); 130 stopped by SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -23,33 +36,22 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from unvail_model.clock import EventClock, ros_time_ns
+from unvail_model.clock import EventClock, ros_time_ns, run_span
 from unvail_model.errors import ConfigError
 from unvail_model.metrics import EventRecord, FrameMetrics, RunMetrics
 from unvail_model.orbit import HOVER
-from unvail_model.output import FramesWriter, write_json_atomic
+from unvail_model.output import FramesWriter, frame_from_row, read_frames_csv
+from unvail_model.summary import Failure, RunStatus, read_summary, write_summary
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec, encode_clock, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
-from unvail_ros.qos import CLOCK_QOS, PROTOCOL_QOS, TELEMETRY_QOS
+from unvail_ros.qos import CLOCK_QOS, LIVELINESS_QOS, PROTOCOL_QOS, TELEMETRY_QOS
 from unvail_ros.sim_time import ClockSetter
 
-__all__ = ["BsNode", "RunStatus", "main"]
+from .faults import EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
 
-
-class RunStatus:
-    """How one run ended."""
-
-    __slots__ = ("run", "events", "end_reason", "longest_session", "end_time")
-
-    def __init__(self, run: int, events: int, end_reason: str, longest_session: int,
-                 end_time: float) -> None:
-        self.run, self.events, self.end_reason = run, events, end_reason
-        self.longest_session, self.end_time = longest_session, end_time
-
-    def as_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__slots__}
+__all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST"]
 
 
 class BsNode(Node):
@@ -67,7 +69,14 @@ class BsNode(Node):
         declare(self, "first_run", 0, "index of the first run (runs first_run .. +runs-1)")
         declare(self, "telemetry_period", 10,
                 "poll every UE, and ask for its position, every this many events; 0: off")
+        declare(self, "response_timeout", 5.0,
+                "wall seconds without an answer before the BS reports the node it waits for")
+        declare(self, "rejoin_timeout", 30.0,
+                "wall seconds to wait for a lost node to come back before exiting with code 4")
+        declare(self, "resume", False,
+                "continue output_dir after its last completed run (a BS that was killed)")
         self.scenario = s = declare_scenario(self)
+        self._span = run_span(s)  # seconds of ROS time per run
         self.n = s.ue_count
         self._decision_delay = s.decision_delay
         self.first_run = int(get(self, "first_run"))
@@ -80,16 +89,34 @@ class BsNode(Node):
         if self.telemetry_period < 0:
             raise ConfigError(f"parameter 'telemetry_period' = {self.telemetry_period} is "
                               "invalid: allowed >= 0 (0 turns telemetry off)")
+        timeouts = {k: float(get(self, k)) for k in ("response_timeout", "rejoin_timeout")}
+        for k, v in timeouts.items():
+            if not v > 0:
+                raise ConfigError(f"parameter '{k}' = {v} is invalid: allowed > 0 (wall "
+                                  "seconds)")
         out = str(get(self, "output_dir"))
         self.output_dir = out or None
+        self.resume = bool(get(self, "resume"))
+        if self.resume and not self.output_dir:
+            raise ConfigError("parameter 'resume' is true but 'output_dir' is empty: resume "
+                              "needs the output_dir of the BS to continue")
         self.done: Future = Future()
         self.exit_code = 0
         self.on_frame: Callable[[FrameMetrics], None] | None = None
         self.on_run_end: Callable[[RunStatus], None] | None = None
+        #: Called with the run's index when a lost node came back and the run is re-run (its
+        #: frames handed to ``on_frame`` so far belong to an aborted attempt: drop them).
+        self.on_rerun: Callable[[int], None] | None = None
+        self.failure: Failure | None = None
+        self.policy_name = "unknown"   # asked from the UAV node when the first run starts
         self.trace: list[EventRecord] | None = None
         self.statuses: list[RunStatus] = []
         self.frames: list[FrameMetrics] = []
         self.stop_requested = False
+        self._attempts = 1      # attempt of the current run (1 + re-runs after a lost node)
+        self._trace_start = 0   # len(trace) when the current attempt started
+        self._restored: list[RunStatus] = []   # the finished runs a resumed BS kept
+        self._watch = FaultWatch(self, **timeouts)
         self.started_at: float | None = None
         self.finished_at: float | None = None
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
@@ -98,8 +125,8 @@ class BsNode(Node):
         self._pack_poll = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS)
                                       ).packer()
         self._unpack_bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS)
-                                       ).unpacker(("queue_length", "dropped", "sector",
-                                                   "next_arrival"))
+                                       ).unpacker(("run", "event", "queue_length", "dropped",
+                                                   "sector", "next_arrival"))
         self._pack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).packer()
         self._unpack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)
                                          ).unpacker()
@@ -113,6 +140,7 @@ class BsNode(Node):
         self._send_clock = raw_publish(self.clock_pub)
         self._send_poll = [raw_publish(p) for p in self.poll_pubs]
         self._send_x2 = raw_publish(self.x2_pub)
+        self._init_scene()
         # The BS is the time reference: it sets its own clock to each /clock it publishes.
         self._set_clock = ClockSetter(self)
         # The BS's view of the UEs, as decoded (floats): each buffer's length (the last BSR's,
@@ -122,14 +150,24 @@ class BsNode(Node):
         self._sectors = [0.0] * n
         self._next_arrival = [0.0] * n
         self._dropped = 0.0
-        self._waiting = 0
+        # Polled UEs yet to report at the current event; 0: the X2 is out, the relay is
+        # awaited; -1: no event in progress (a relay now is not an answer: dropped).
+        self._waiting = -1
+        self._answered = [True] * n   # whether each UE polled at this event has reported
         self._epf = s.events_per_frame
         self._index: tuple[int, int, int, float] = (0, 0, 0, 0.0)
         self._bsr_subs = [
-            self.create_subscription(fma, topics.bsr_topic(i), self._make_bsr_cb(i),
-                                     PROTOCOL_QOS, raw=True) for i in range(n)]
-        self._relay_sub = self.create_subscription(fma, topics.RELAY, self.on_relay,
-                                                   PROTOCOL_QOS, raw=True)
+            self.create_subscription(
+                fma, topics.bsr_topic(i), self._make_bsr_cb(i), PROTOCOL_QOS, raw=True,
+                event_callbacks=self._watch.subscription_events(f"ue_{i}")) for i in range(n)]
+        self._bsr_callbacks = [sub.callback for sub in self._bsr_subs]
+        self._relay_sub = self.create_subscription(
+            fma, topics.RELAY, self.on_relay, PROTOCOL_QOS, raw=True,
+            event_callbacks=self._watch.subscription_events("uav"))
+        if self.extra_subscribers:   # a recorder's liveliness (unvail_bs.faults)
+            self._recorder_alive = self.create_subscription(
+                topics.msg_class(topics.EMPTY), topics.RECORDER_ALIVE, lambda msg: None,
+                LIVELINESS_QOS, event_callbacks=self._watch.subscription_events("recorder"))
         # (not `_clock`: that is rclpy Node's ROS clock, which get_clock() returns)
         self._event_clock: EventClock | None = None
         self._metrics: RunMetrics | None = None
@@ -138,6 +176,13 @@ class BsNode(Node):
         self._wait_started = time.monotonic()
         self._ready_timer = self.create_timer(
             0.01, self._poll_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # real_time_factor and /bs/pause (issue 10): when the next event starts
+        from .pacing import Pacer
+
+        self._pacer = Pacer(self, publish=self._publish_event,
+                            interrupt=lambda: self._end_run("interrupted"),
+                            sim_time=lambda: self._event_clock.time,  # type: ignore[union-attr]
+                            stopping=lambda: self.stop_requested)
 
     def drive_clocks(self, nodes: list[Node]) -> None:
         """Set the clocks of ``nodes`` (same process) as ``/clock`` is published, in place of
@@ -165,7 +210,7 @@ class BsNode(Node):
                     missing.append(f"{name}: not matched")
         if extra:
             watched = [topics.CLOCK, topics.RELAY, topics.FRAME_METRICS, topics.UAV_POSE,
-                       topics.UAV_BATTERY]
+                       topics.UAV_BATTERY, topics.SCENE, topics.DIAGNOSTICS]
             for i in range(self.n):
                 watched += [topics.bsr_topic(i), topics.ue_pose_topic(i)]
             for name in watched:
@@ -188,7 +233,12 @@ class BsNode(Node):
                 f"gave up waiting for the graph after {self.discovery_timeout:.0f} s; not "
                 f"matched: {'; '.join(missing[:6])}. Start the UE nodes (ue_id 0..{self.n - 1}) "
                 "and the UAV node with the same parameter file and ROS_DOMAIN_ID.")
-            self.exit_code = 3
+            self.exit_code = EXIT_NOT_READY
+            topic = missing[0].split(":")[0]
+            self.failure = Failure(
+                reason="not_ready", node="", topic=topic, run=-1, frame=-1, event=-1,
+                waited=round(time.monotonic() - self._wait_started, 3),
+                message=f"the graph never became ready: {'; '.join(missing[:6])}")
             self._finish()
 
     def _begin(self) -> None:
@@ -196,15 +246,88 @@ class BsNode(Node):
         if self.output_dir:
             from pathlib import Path
 
-            self._writer = FramesWriter(Path(self.output_dir) / "frames.csv")
+            path = Path(self.output_dir) / "frames.csv"
+            if self.resume:
+                self._writer = FramesWriter(path, rows=self._restore(Path(self.output_dir)))
+            else:
+                self._writer = FramesWriter(path)
+            self._ask_policy()
+        if self._run >= self.first_run + self.scenario.runs:
+            self.get_logger().info("resume: every run of output_dir is done already")
+            self._finish()
+            return
+        self._watch.start()
         self._start_run(self._run)
+
+    def _restore(self, out: Any) -> list[FrameMetrics]:
+        """``resume``: keep the finished runs of ``out`` (``summary.json``) and their rows of
+        ``frames.csv``; the next run is the one after them. Returns the rows kept."""
+        summary_path, frames_path = out / "summary.json", out / "frames.csv"
+        if not summary_path.exists():
+            self.get_logger().warning(f"resume: {summary_path} does not exist (no run had "
+                                      f"finished); starting at run {self.first_run}")
+            return []
+        summary = read_summary(summary_path)
+        if summary.get("scenario") != self.scenario.to_parameters():
+            raise ConfigError(f"resume: {summary_path} is of another scenario than this BS's "
+                              "parameters; use the same parameter file, or another output_dir")
+        done: list[RunStatus] = []
+        for row in summary.get("runs", []):
+            status = RunStatus.from_dict(row)
+            if not status.finished or status.run != self.first_run + len(done):
+                break
+            done.append(status)
+        runs = {s.run for s in done}
+        rows = [frame_from_row(r) for r in read_frames_csv(frames_path)
+                if int(r["run"]) in runs] if frames_path.exists() else []
+        for status in done:
+            status.frames = [r for r in rows if r.run == status.run]
+        self._restored = done
+        self.statuses = list(done)
+        self.frames = list(rows)
+        self._run = self.first_run + len(done)
+        self.get_logger().info(
+            f"resume: {len(done)} finished run(s) kept ({len(rows)} frames); continuing at "
+            f"run {self._run}")
+        return rows
+
+    def _ask_policy(self) -> None:
+        """Ask the node that publishes ``/uav/relay`` for its ``policy`` (for summary.json)."""
+        try:
+            from rclpy.parameter_client import AsyncParameterClient
+
+            infos = self.get_publishers_info_by_topic(topics.RELAY)
+            if not infos:
+                return
+            info = infos[0]
+            name = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+            client = AsyncParameterClient(self, name)
+            future = client.get_parameters(["policy"])
+        except Exception as err:  # informative only: the summary then says "unknown"
+            self.get_logger().debug(f"could not ask the UAV for its policy: {err}")
+            return
+
+        def done(f: Future) -> None:
+            try:
+                values = f.result().values
+                if values and values[0].string_value:
+                    self.policy_name = values[0].string_value
+            except Exception:
+                pass
+        future.add_done_callback(done)
+        self._policy_client = client
 
     # -- runs ------------------------------------------------------------------------------------
     def _start_run(self, run: int) -> None:
         s = self.scenario
+        if run != self._run:
+            self._attempts = 1
         self._run = run
+        if self.trace is not None:
+            self._trace_start = len(self.trace)
         self._event_clock = EventClock(s, run, s.frames)
         self._metrics = RunMetrics(run, s.packet_length)
+        self._ue_dropped[:] = [0.0] * self.n
         self._publish_event()
 
     # The callbacks below run once or more per event: bound C calls, few attribute lookups.
@@ -214,7 +337,7 @@ class BsNode(Node):
         run, event, t = c.run, c.event, c.time
         frame = event // self._epf
         self._index = (run, frame, event, t)
-        ns = ros_time_ns(run, t)
+        ns = ros_time_ns(run, t, self._span)
         self._set_clock(ns)
         self._send_clock(encode_clock(ns))
         self._dropped = 0.0
@@ -227,21 +350,33 @@ class BsNode(Node):
             polled = [i for i in range(self.n) if na[i] < t]
             report_pose = 0.0
             if not polled:  # no buffer can have changed: the X2 information is current
+                self._waiting = 0
                 self._send_x2(self._pack_x2(run, frame, event, t, self.n, *self._queue,
                                             *self._sectors, 0.0))
                 return
         self._waiting = len(polled)
-        pack, send = self._pack_poll, self._send_poll
+        pack, send, answered = self._pack_poll, self._send_poll, self._answered
         for i in polled:
+            answered[i] = False
             send[i](pack(run, frame, event, t, i, report_pose))
 
     def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
         unpack, n = self._unpack_bsr, self.n
         queue, sectors, next_arrival = self._queue, self._sectors, self._next_arrival
+        answered = self._answered
+        ue_dropped = self._ue_dropped
 
         def on_bsr(data: bytes) -> None:
-            queue[i], dropped, sectors[i], next_arrival[i] = unpack(data)
+            run_f, event_f, q, dropped, sector, na = unpack(data)
+            index = self._index
+            if answered[i] or event_f != index[2] or run_f != index[0]:
+                # Not an answer to this event's poll: history a BS started anew gets from
+                # the UE's transient-local writer, or a late report (docs/faults.md).
+                return
+            queue[i], sectors[i], next_arrival[i] = q, sector, na
+            answered[i] = True
             self._dropped += dropped
+            ue_dropped[i] += dropped
             self._waiting -= 1
             if self._waiting == 0:
                 self._send_x2(self._pack_x2(*self._index, n, *queue, *sectors, self._dropped))
@@ -250,6 +385,10 @@ class BsNode(Node):
     def on_relay(self, data: bytes) -> None:
         (run, frame_f, event_f, t, ue, move, active, before, sector, distance, delivered,
          demand, service, energy, switched, battery) = self._unpack_relay(data)
+        index = self._index
+        if self._waiting or event_f != index[2] or run != index[0]:
+            return  # not the answer to this event's X2 (stale or repeated; docs/faults.md)
+        self._waiting = -1
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         frame = int(frame_f)
@@ -265,6 +404,9 @@ class BsNode(Node):
         c.advance(service if was_delivered else self._decision_delay)
         closed = m.add_event(frame, dropped, was_delivered, service, energy, switched > 0.5,
                              move != HOVER, battery, c.time)
+        if self.telemetry_period and event_f % self.telemetry_period == 0:
+            self._publish_scene(int(run), frame, int(event_f), t, ue, sector, was_delivered,
+                                battery, m.frame_dropped)
         if closed is not None:
             self._frame_done(closed)
         if battery <= 0.0:
@@ -274,7 +416,36 @@ class BsNode(Node):
         elif self.stop_requested:
             self._end_run("interrupted")
         else:
-            self._publish_event()
+            self._pacer.next_event()
+
+    # -- scene and diagnostics (unvail_ros.scene) ---------------------------------------------
+    def _init_scene(self) -> None:
+        from unvail_ros.scene import SceneTracker
+
+        self.scene_pub = self.create_publisher(topics.msg_class(topics.MARKER_ARRAY),
+                                               topics.SCENE, TELEMETRY_QOS)
+        self.diagnostics_pub = self.create_publisher(topics.msg_class(topics.DIAGNOSTIC_ARRAY),
+                                                     topics.DIAGNOSTICS, TELEMETRY_QOS)
+        self._send_scene = raw_publish(self.scene_pub)
+        self.send_diagnostics = raw_publish(self.diagnostics_pub)  # any DiagnosticArray bytes
+        self._scene = SceneTracker(self.scenario)
+        self._ue_dropped = [0.0] * self.n  # each UE's drops in the run, from its BSRs
+
+    def _publish_scene(self, run: int, frame: int, event: int, t: float, ue: float,
+                       sector: float, delivered: bool, battery: float,
+                       frame_dropped: int) -> None:
+        """``/scene`` and ``/diagnostics`` at a telemetry event, after its relay: the queues
+        after the service, the UAV where it moved, the UE it served. Each is encoded only when
+        some subscription (a viewer, a recorder) is matched, as ``image_transport`` does; the
+        tracker's state advances at every telemetry event all the same, so what a late
+        viewer sees does not depend on when it came."""
+        scene = self._scene
+        state = scene.state(run, frame, event, t, self._queue, self._sectors, self._ue_dropped,
+                            frame_dropped, sector, ue, delivered, battery)
+        if self.scene_pub.get_subscription_count():
+            self._send_scene(scene.scene(state))
+        if self.diagnostics_pub.get_subscription_count():
+            self.send_diagnostics(scene.diagnostics(state))
 
     def _frame_done(self, row: FrameMetrics) -> None:
         self.frames.append(row)
@@ -287,11 +458,14 @@ class BsNode(Node):
     def _end_run(self, reason: str) -> None:
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
-        # An interrupted run keeps its finished frames only; a partial frame is not a row.
-        last = m.close_frame() if reason != "interrupted" else None
+        # A run cut short keeps its finished frames only; a partial frame is not a row.
+        finished = reason in ("completed", "battery_depleted")
+        last = m.close_frame() if finished else None
         if last is not None:
             self._frame_done(last)
-        status = RunStatus(c.run, c.event, reason, m.longest_session, c.time)
+        status = RunStatus(run=c.run, frames=list(m.frames), events=c.event, end_reason=reason,
+                           longest_session=m.longest_session, end_time=c.time,
+                           attempts=self._attempts)
         self.statuses.append(status)
         if reason == "battery_depleted":
             self.get_logger().warning(
@@ -300,9 +474,42 @@ class BsNode(Node):
         if self.on_run_end is not None:
             self.on_run_end(status)
         next_run = c.run + 1
-        if reason != "interrupted" and not self.stop_requested and \
+        if finished and not self.stop_requested and \
                 next_run < self.first_run + self.scenario.runs:
+            if self._writer is not None:
+                self._write_summary()   # a killed BS can be resumed after this run
             self._start_run(next_run)
+        else:
+            self._finish()
+
+    # -- faults (unvail_bs.faults) ---------------------------------------------------------------
+    def _hold_graph(self, discard: Callable[[bytes], None]) -> None:
+        """Hold the lockstep: the protocol callbacks drop what arrives from now on."""
+        for sub in (*self._bsr_subs, self._relay_sub):
+            sub.callback = discard
+
+    def _rerun(self) -> None:
+        """The lost node is back: run the current run again from its first event."""
+        run = self._run
+        self.frames = [f for f in self.frames if f.run != run]
+        if self._writer is not None:
+            self._writer.rewrite(self.frames)
+        if self.trace is not None:
+            del self.trace[self._trace_start:]
+        if self.on_rerun is not None:
+            self.on_rerun(run)
+        for sub, cb in zip(self._bsr_subs, self._bsr_callbacks, strict=True):
+            sub.callback = cb
+        self._relay_sub.callback = self.on_relay
+        self._attempts += 1
+        self._start_run(run)
+
+    def _lose_run(self) -> None:
+        """A lost node did not come back: the current run ends ``node_lost``, then finish."""
+        self.failure = self._watch.failure
+        self.exit_code = EXIT_NODE_LOST
+        if self._event_clock is not None and self._metrics is not None:
+            self._end_run("node_lost")
         else:
             self._finish()
 
@@ -311,31 +518,35 @@ class BsNode(Node):
         self.stop_requested = True
 
     def _finish(self) -> None:
+        if self.done.done():
+            return
         self.finished_at = time.perf_counter()
+        self._watch.stop()
         if self._writer is not None:
             self._writer.close()
+        if self.output_dir:
             self._write_summary()
-        if not self.done.done():
-            self.done.set_result(self.exit_code)
+        self.done.set_result(self.exit_code)
 
     def _write_summary(self) -> None:
+        """``summary.json`` (``unvail_model.summary``): after every finished run and at the
+        end, so that it always says what ``frames.csv`` holds."""
         from pathlib import Path
 
         assert self.output_dir is not None
-        completed = (len(self.statuses) == self.scenario.runs and
-                     all(s.end_reason != "interrupted" for s in self.statuses))
-        events = sum(s.events for s in self.statuses)
-        wall = (self.finished_at or 0.0) - (self.started_at or 0.0)
-        write_json_atomic(Path(self.output_dir) / "summary.json", {
-            "engine": "graph-processes",
-            "completed": completed,
-            "scenario": self.scenario.to_parameters(),
-            "seed": self.scenario.seed,
-            "runs": [s.as_dict() for s in self.statuses],
-            "events": events,
-            "wall_time": wall,
-            "events_per_second": events / wall if wall > 0 else 0.0,
-        })
+        final = self.finished_at is not None
+        completed = (final and self.failure is None and not self.stop_requested and
+                     len(self.statuses) == self.scenario.runs and
+                     all(s.finished for s in self.statuses))
+        end = self.finished_at if final else time.perf_counter()
+        wall = (end or 0.0) - (self.started_at or end or 0.0)
+        write_summary(
+            Path(self.output_dir) / "summary.json", engine="graph-processes",
+            policy=self.policy_name, scenario=self.scenario, runs=self.statuses,
+            frames=self.frames, wall_time=wall, run_time=wall, completed=completed,
+            interrupted=self.stop_requested, failure=self.failure,
+            exit_code=self.exit_code if final else 0,
+            extra={"resumed_runs": [s.run for s in self._restored]} if self.resume else None)
 
     def close(self) -> None:
         """Flush outputs when the node is torn down before finishing (Ctrl-C)."""

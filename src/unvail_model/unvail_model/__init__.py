@@ -6,7 +6,7 @@ the direct engine (``unvail_model.engine``).
 
 from __future__ import annotations
 
-from .clock import RUN_EPOCH, EventClock, ros_time_ns
+from .clock import EventClock, ros_time_ns, run_span
 from .config import PAPER, ScenarioConfig, load_parameter_file, scenario_from_file
 from .engine import RunResult, run_direct
 from .errors import ConfigError, UnvailError
@@ -18,7 +18,7 @@ from .uav import UavModel
 from .ue import UeMobility, UeModel
 
 __all__ = [
-    "RUN_EPOCH", "EventClock", "ros_time_ns", "PAPER", "ScenarioConfig",
+    "run_span", "EventClock", "ros_time_ns", "PAPER", "ScenarioConfig",
     "load_parameter_file", "scenario_from_file", "RunResult", "run_direct", "ConfigError",
     "UnvailError", "NO_ACTIVE_UE", "expert_ue", "FRAME_COLUMNS", "EventRecord",
     "FrameMetrics", "RunMetrics", "edt", "HOVER", "MOVE_CCW", "MOVE_CW", "movement_rule",

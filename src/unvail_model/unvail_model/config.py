@@ -8,8 +8,11 @@ runner reads the same files as ``--ros-args --params-file``.
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import fnmatch
 import math
-from collections.abc import Mapping
+import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -23,6 +26,17 @@ __all__ = [
     "load_parameter_file",
     "scenario_from_parameters",
     "scenario_from_file",
+    "check_parameter_file",
+    "check_parameters",
+    "parse_parameter_arguments",
+    "unknown_parameter_error",
+    "node_kind",
+    "section_parameters",
+    "graph_parameter_names",
+    "is_standard_parameter",
+    "NODE_PARAMETERS",
+    "SCENARIO_PARAMETERS",
+    "STANDARD_PARAMETERS",
     "PAPER",
 ]
 
@@ -144,30 +158,42 @@ PAPER = ScenarioConfig()
 _FIELD_TYPES = {f.name: f for f in fields(ScenarioConfig)}
 
 
-def _coerce(name: str, value: Any) -> Any:
-    default = getattr(PAPER, name)
-    try:
-        if isinstance(default, tuple):
-            if not isinstance(value, (list, tuple)):
-                raise TypeError
-            return tuple(value)
-        if isinstance(default, bool):
-            return bool(value)
-        if isinstance(default, int):
-            if isinstance(value, float) and not value.is_integer():
-                raise TypeError
-            if isinstance(value, bool):
-                raise TypeError
+def _wrong_type(name: str, value: Any, expected: str, example: Any) -> ConfigError:
+    return ConfigError(f"parameter '{name}' = {value!r} has the wrong type: expected "
+                       f"{expected} like {example!r}")
+
+
+def _check_type(name: str, value: Any, example: Any) -> Any:
+    """``value`` as the type of ``example`` (bool, int, float, str, or a tuple of one of
+    them), or ``ConfigError``. Nothing is guessed: a string is never a number, a number never
+    a string, a bool never a number; an int may stand for a float, and a float with an integral
+    value for an int (ROS writes ``5.0`` as a double)."""
+    if isinstance(example, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise _wrong_type(name, value, "a list", list(example))
+        item = example[0] if example else 0.0
+        return tuple(_check_type(f"{name}[{i}]", v, item) for i, v in enumerate(value))
+    if isinstance(example, bool):
+        if not isinstance(value, bool):
+            raise _wrong_type(name, value, "true or false", example)
+        return value
+    if isinstance(example, int):
+        if isinstance(value, float) and value.is_integer():
             return int(value)
-        if isinstance(default, float):
-            if isinstance(value, bool):
-                raise TypeError
-            return float(value)
-        return str(value)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(
-            f"parameter '{name}' = {value!r} has the wrong type: expected "
-            f"{type(default).__name__} like {default!r}") from err
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise _wrong_type(name, value, "an integer", example)
+        return value
+    if isinstance(example, float):
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise _wrong_type(name, value, "a number", example)
+        return float(value)
+    if not isinstance(value, str):
+        raise _wrong_type(name, value, "a string", example)
+    return value
+
+
+def _coerce(name: str, value: Any) -> Any:
+    return _check_type(name, value, getattr(PAPER, name))
 
 
 def scenario_from_parameters(params: Mapping[str, Any], *, strict: bool = False,
@@ -222,14 +248,201 @@ def load_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def scenario_from_file(path: str | Path, **overrides: Any) -> ScenarioConfig:
-    """The scenario of a parameter file: its ``/**`` section (the shared scenario)."""
-    sections = load_parameter_file(path)
+# -- what each node of the graph reads -----------------------------------------------------------
+SCENARIO_PARAMETERS: frozenset[str] = frozenset(_FIELD_TYPES)
+
+#: Each node's own parameters besides the scenario, as the node declares them: name -> an
+#: example of the type (its default; a tuple for a list). A test checks this table against
+#: what the nodes declare: a node that gets a new parameter gets it here too.
+NODE_PARAMETERS: dict[str, dict[str, Any]] = {
+    "bs": {"output_dir": "", "discovery_timeout": 60.0, "extra_subscribers": 0,
+           "first_run": 0, "telemetry_period": 10, "real_time_factor": 0.0,
+           "response_timeout": 5.0, "rejoin_timeout": 30.0, "resume": False},
+    "uav": {"policy": "expert", "model_path": "", "telemetry_period": 10},
+    "ue": {"ue_id": 0, "arrival_rate": 0.0, "sector": -1},
+    "recorder": {"bag_path": "", "topics": ("",), "all_topics": False,
+                 "discovery_period": 0.1, "status_period": 0.0},
+}
+
+#: Parameters rclpy itself declares or reads on every node (accepted everywhere, not checked).
+STANDARD_PARAMETERS: frozenset[str] = frozenset({"use_sim_time", "start_type_description_service"})
+_STANDARD_PREFIXES = ("qos_overrides.",)
+
+# Node names (last part of a section name) of each kind, as the executables, the README's
+# `ros2 run` loop, `unvail launch` and the in-process runner name the nodes.
+_KIND_NAMES: dict[str, tuple[str, ...]] = {
+    "bs": ("bs", "bs_node"),
+    "uav": ("uav", "uav_node"),
+    "ue": ("ue_node", "ue_0", "ue_1", "ue_9", "ue_35"),
+    "recorder": ("recorder", "recorder_node"),
+}
+_UE_NAME = re.compile(r"ue_\d+|ue_node")
+
+
+def is_standard_parameter(name: str) -> bool:
+    """Whether rclpy handles ``name`` on every node (``use_sim_time``, ``qos_overrides.*``)."""
+    return name in STANDARD_PARAMETERS or name.startswith(_STANDARD_PREFIXES)
+
+
+def graph_parameter_names() -> frozenset[str]:
+    """Every parameter some node of the graph reads (scenario and nodes' own)."""
+    names = set(SCENARIO_PARAMETERS)
+    for table in NODE_PARAMETERS.values():
+        names.update(table)
+    return frozenset(names)
+
+
+def node_kind(node_name: str) -> str | None:
+    """``bs``, ``uav``, ``ue`` or ``recorder`` for a node name of the graph (``/ue_3`` is a
+    UE), ``None`` for any other name."""
+    base = node_name.rstrip("/").rsplit("/", 1)[-1]
+    if _UE_NAME.fullmatch(base):
+        return "ue"
+    for kind, names in _KIND_NAMES.items():
+        if base in names:
+            return kind
+    return None
+
+
+def _section_kinds(section: str) -> list[str]:
+    """The node kinds a parameter-file section applies to (``/**`` all; none: another
+    tool's section)."""
+    base = section.rstrip("/").rsplit("/", 1)[-1] or "*"
+    if "*" not in base and "?" not in base:
+        kind = node_kind(base)
+        return [kind] if kind else []
+    return [kind for kind, names in _KIND_NAMES.items()
+            if any(fnmatch.fnmatchcase(n, base) for n in names)]
+
+
+def section_parameters(section: str) -> dict[str, Any] | None:
+    """name -> type example of every parameter a section of a parameter file may set; ``None``
+    for a section of another tool's node (accepted as it is)."""
+    kinds = _section_kinds(section)
+    if not kinds:
+        return None
+    allowed: dict[str, Any] = {f: getattr(PAPER, f) for f in _FIELD_TYPES}
+    for kind in kinds:
+        allowed.update(NODE_PARAMETERS[kind])
+    return allowed
+
+
+def unknown_parameter_error(name: str, where: str, known: Iterable[str]) -> ConfigError:
+    """"unknown parameter 'x' in WHERE; did you mean 'y'?" (the nearest known name)."""
+    known = sorted(set(known))
+    near = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    hint = f"did you mean '{near[0]}'?" if near else f"known parameters: {', '.join(known)}"
+    return ConfigError(f"unknown parameter '{name}' in {where}; {hint}")
+
+
+def check_parameters(params: Mapping[str, Any], allowed: Mapping[str, Any],
+                     where: str) -> dict[str, Any]:
+    """``params`` with every value checked against the type of ``allowed[name]``; raises
+    ``ConfigError`` for a name not in ``allowed`` (with the nearest one) or a wrong type.
+    rclpy's standard parameters pass unchecked."""
+    out: dict[str, Any] = {}
+    for name, value in params.items():
+        if is_standard_parameter(name):
+            out[name] = value
+            continue
+        if name not in allowed:
+            raise unknown_parameter_error(name, where, allowed)
+        try:
+            out[name] = _check_type(name, value, allowed[name])
+        except ConfigError as err:
+            raise ConfigError(f"{err}; in {where}") from None
+    return out
+
+
+def _shared(sections: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     shared: dict[str, Any] = {}
     for key in ("/**", "**"):
         shared.update(sections.get(key, {}))
+    return shared
+
+
+def check_parameter_file(path: str | Path, *, node: str | None = None,
+                         overrides: Mapping[str, Any] | None = None,
+                         ) -> dict[str, dict[str, Any]]:
+    """Read a parameter file and refuse what the graph's nodes would not use as meant.
+
+    Every section that applies to a node of the graph (``/**``, ``bs``, ``uav``, ``ue_3``,
+    ``recorder``, wildcards like ``ue_*``) may hold the scenario parameters, that node's own
+    (``/**``: any node's) and rclpy's standard ones (``use_sim_time``, ``qos_overrides.*``);
+    a section of another node name belongs to another tool and is not looked at. Raises
+    ``ConfigError`` naming the file, the section, the parameter and the nearest valid name,
+    or the value and the type expected; and for the scenario the ``/**`` section makes
+    (with the sections that match ``node``, and ``overrides``, when given), what
+    ``ScenarioConfig`` refuses (lists of the wrong length, ...). Returns the sections.
+    """
+    sections = load_parameter_file(path)
+    for section, params in sections.items():
+        allowed = section_parameters(section)
+        if allowed is not None:
+            check_parameters(params, allowed, f"{path} (section {section})")
+    merged = _shared(sections)
+    where = f"{path} (section /**)"
+    if node is not None:
+        base = node.rstrip("/").rsplit("/", 1)[-1]
+        for section, params in sections.items():
+            name = section.rstrip("/").rsplit("/", 1)[-1]
+            if name not in ("**", "*") and fnmatch.fnmatchcase(base, name):
+                merged.update(params)
+                where = f"{path} (sections /** and {section})"
+    if merged or overrides:
+        values = {k: v for k, v in merged.items() if k in _FIELD_TYPES}
+        if overrides:
+            where += " with " + ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+        try:
+            scenario_from_parameters(values, **dict(overrides or {}))
+        except ConfigError as err:
+            raise ConfigError(f"{err}; in {where}") from None
+    return sections
+
+
+def parse_parameter_arguments(args: Sequence[str], *,
+                              allowed: Mapping[str, Any] | None = None,
+                              what: str = "-p") -> dict[str, Any]:
+    """``["name:=value", ...]`` (``-p`` arguments, values in YAML as ROS reads them) as a
+    checked ``{name: value}``; ``allowed`` defaults to the scenario parameters. Raises
+    ``ConfigError`` naming the argument, the parameter and the nearest valid name."""
+    import yaml
+
+    allowed = allowed if allowed is not None else {f: getattr(PAPER, f) for f in _FIELD_TYPES}
+    out: dict[str, Any] = {}
+    for arg in args:
+        name, sep, text = arg.partition(":=")
+        name = name.strip()
+        if not sep or not name:
+            raise ConfigError(f"{what} {arg!r}: expected NAME:=VALUE, e.g. "
+                              f"{what} arrival_rates:=[3.0,5.0,10.0,8.0,7.0]")
+        try:
+            value = yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            value = text
+        if name not in allowed and name in graph_parameter_names():
+            raise ConfigError(f"parameter '{name}' in {what} {arg} is a node's parameter, not "
+                              "one this command sets with -p; use the command's own option")
+        out.update(check_parameters({name: value}, allowed, f"{what} {arg}"))
+    return out
+
+
+def scenario_from_file(path: str | Path, **overrides: Any) -> ScenarioConfig:
+    """The scenario of a parameter file: its ``/**`` section (the shared scenario). The whole
+    file is checked first (``check_parameter_file``): an unknown parameter or a wrong type in
+    any of the graph's sections is an error, not a default."""
+    sections = load_parameter_file(path)
+    shared = _shared(sections)
     if not shared:
         raise ConfigError(f"parameter file {path} has no '/**:' section with the scenario "
                           "parameters (ue_count, arrival_rates, ue_sectors, ...)")
-    cfg = scenario_from_parameters(shared, **overrides)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    check_parameter_file(path, overrides=given)
+    try:
+        cfg = scenario_from_parameters(shared, **given)
+    except ConfigError as err:
+        where = f"{path} (section /**)"
+        if given:
+            where += " with " + ", ".join(f"{k}={v!r}" for k, v in given.items())
+        raise ConfigError(f"{err}; in {where}") from None
     return dataclasses.replace(cfg, name=Path(path).stem) if "name" not in shared else cfg

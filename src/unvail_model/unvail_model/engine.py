@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, cast
 
 from . import rng as rngs
 from .clock import EventClock
@@ -26,30 +25,20 @@ from .expert import expert_ue
 from .metrics import EventRecord, FrameMetrics, RunMetrics
 from .orbit import HOVER, movement_rule
 from .policy import ExpertPolicy, Observation, Policy
+from .summary import END_REASONS, RunStatus
 from .uav import UavModel
 from .ue import UeModel
 
 __all__ = ["RunResult", "EventSink", "make_ues", "make_uav", "run_direct", "END_REASONS"]
 
-END_REASONS = ("completed", "battery_depleted", "interrupted")
-
-
-@dataclass
-class RunResult:
-    """What one run produced."""
-
-    run: int
-    frames: list[FrameMetrics] = field(default_factory=list)
-    events: int = 0
-    end_reason: str = "completed"
-    longest_session: int = 0
-    end_time: float = 0.0
+#: What one run produced: the run-status record every engine shares (``unvail_model.summary``).
+RunResult = RunStatus
 
 
 class EventSink(Protocol):
     """Receives every event of the direct engine (a trace list, a bag writer, ...)."""
 
-    def __call__(self, record: EventRecord, drops: tuple[int, ...]) -> None: ...
+    def __call__(self, record: EventRecord, drops: tuple[int, ...], /) -> None: ...
 
 
 def make_ues(scenario: ScenarioConfig, run: int, ue_sectors: tuple[int, ...]) -> list[UeModel]:
@@ -206,7 +195,8 @@ def _run_expert(scenario: ScenarioConfig, ues: list[UeModel], uav: UavModel,
     delay = scenario.decision_delay
     epf = scenario.events_per_frame
     add_frame = metrics.add_frame
-    serves = [ue.serve for ue in ues]
+    # `serves[k]()` is called only when q[k] > 0, so it never returns None.
+    serves = cast("list[Callable[[], float]]", [ue.serve for ue in ues])
     order = range(len(ues))
     inf = math.inf
     q = [len(ue.queue) for ue in ues]

@@ -1,10 +1,17 @@
-"""The expert (demonstrator) rule of the paper, exactly as SPEC.md states it."""
+"""The expert (demonstrator) rule of the paper, exactly as SPEC.md states it.
+
+Two forms of the one rule: ``expert_ue`` for one state (the UAV node calls it every event) and
+``expert_ue_batch`` for arrays of states (relabelling a data set; tests check that the two agree
+on random states, ties and first events included).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-__all__ = ["NO_ACTIVE_UE", "argmax_lowest", "expert_ue"]
+import numpy as np
+
+__all__ = ["NO_ACTIVE_UE", "argmax_lowest", "expert_ue", "expert_ue_batch"]
 
 #: Value of ``active_ue`` before the first event of a run (no UE served yet).
 NO_ACTIVE_UE = -1
@@ -58,3 +65,24 @@ def expert_ue(queue_lengths: Sequence[int], active_ue: int, queue_limit: int = 2
     if queue_lengths[k] == 0:
         k = best
     return k
+
+
+def expert_ue_batch(queue_lengths: np.ndarray, active_ue: np.ndarray, *, queue_limit: int,
+                    overflow_margin: int, service_threshold: int) -> np.ndarray:
+    """``expert_ue`` for arrays: the expert's UE (int8) for every row of ``queue_lengths``
+    ``(n, N)`` with the active UE ``active_ue`` ``(n,)`` (``NO_ACTIVE_UE``: first event).
+
+    numpy's ``argmax`` returns the first maximum, which is the rule's tie-break (lowest id).
+    """
+    q = np.asarray(queue_lengths)
+    p = np.asarray(active_ue).astype(np.intp)
+    rows = np.arange(len(q))
+    best = q.argmax(axis=1) if len(q) else np.zeros(0, np.intp)
+    top = q[rows, best]
+    first = p < 0
+    stay = np.where(first, best, p)
+    k = np.where(queue_limit - top < overflow_margin, best, stay)      # rule 1
+    k = np.where(q[rows, k] < service_threshold, best, k)              # rule 2
+    k = np.where(top < service_threshold, stay, k)                     # rule 3
+    k = np.where(q[rows, k] == 0, best, k)                             # rule 4
+    return np.where(first, best, k).astype(np.int8)

@@ -94,6 +94,11 @@ class RunMetrics:
         self._switches = self._moves = 0
         self._frame_session = self._frame_longest = 0
 
+    @property
+    def frame_dropped(self) -> int:
+        """Packets dropped so far in the open frame (the current event's included)."""
+        return self._dropped
+
     def add_event(self, frame: int, dropped: int, delivered: bool, service_time: float,
                   energy: float, switched: bool, moved: bool, battery: float,
                   time: float) -> FrameMetrics | None:

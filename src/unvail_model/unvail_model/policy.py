@@ -16,13 +16,23 @@ __all__ = ["Observation", "Policy", "ExpertPolicy"]
 
 
 class Observation(NamedTuple):
-    """What the UAV knows at step 2 of an event (through the neighbour BS and itself)."""
+    """What the UAV knows at step 2 of an event (through the neighbour BS and itself).
+
+    ``uav_sector_before`` is the UAV's sector when it decides, before the event's move: the
+    name ``EventRecord``, ``/uav/relay`` and ``Samples`` give it (their ``uav_sector`` is the
+    sector after the move)."""
 
     queue_lengths: tuple[int, ...]
     ue_sectors: tuple[int, ...]
-    uav_sector: int
+    uav_sector_before: int
     active_ue: int          # the UE served at the previous event; -1 at a run's first event
     event: int              # event index within the run
+
+    @property
+    def uav_sector(self) -> int:
+        """Deprecated name of ``uav_sector_before``, kept only while the helpers of issue 11
+        finish; the lead removes it at integration (every caller in src/ uses the new name)."""
+        return self.uav_sector_before
 
 
 @runtime_checkable
@@ -55,4 +65,4 @@ class ExpertPolicy:
     def decide(self, obs: Observation) -> tuple[int, int]:
         k = expert_ue(obs.queue_lengths, obs.active_ue, self._limit, self._margin,
                       self._threshold)
-        return k, movement_rule(obs.uav_sector, obs.ue_sectors[k], self._sectors)
+        return k, movement_rule(obs.uav_sector_before, obs.ue_sectors[k], self._sectors)

@@ -49,13 +49,17 @@ __all__ = [
 ]
 
 FORMAT = "unvail-samples"
-FORMAT_VERSION = 1
+#: 2: ``uav_sector`` renamed ``uav_sector_before`` (as in ``EventRecord`` and ``/uav/relay``,
+#: where ``uav_sector`` is the sector after the move); version 1 files still load.
+FORMAT_VERSION = 2
+#: Array names of older format versions -> today's.
+_RENAMED = {"uav_sector": "uav_sector_before"}
 
 #: Array fields, their dtypes and whether they are per-UE (shape ``(n, N)``) or per-sample.
 ARRAY_FIELDS: dict[str, tuple[np.dtype[Any], bool]] = {
     "queue_lengths": (np.dtype(np.int16), True),
     "active_ue": (np.dtype(np.int8), False),
-    "uav_sector": (np.dtype(np.int8), False),
+    "uav_sector_before": (np.dtype(np.int8), False),
     "ue_sectors": (np.dtype(np.int8), True),
     "ue": (np.dtype(np.int8), False),
     "move": (np.dtype(np.int8), False),
@@ -105,12 +109,13 @@ class Samples:
 
     Arrays are converted to their fixed dtypes (``ARRAY_FIELDS``) and checked for shape and
     range. The dataclass is frozen, the arrays are not copied: do not mutate them in place.
-    ``active_ue`` is -1 at a run's first event; ``uav_sector`` is the sector before the move.
+    ``active_ue`` is -1 at a run's first event; ``uav_sector_before`` is the UAV's sector when
+    it decides, before the move (the name ``EventRecord`` and ``/uav/relay`` give it).
     """
 
     queue_lengths: np.ndarray
     active_ue: np.ndarray
-    uav_sector: np.ndarray
+    uav_sector_before: np.ndarray
     ue_sectors: np.ndarray
     ue: np.ndarray
     move: np.ndarray
@@ -144,7 +149,7 @@ class Samples:
             raise DatasetError("Samples.provenance must be a dict (JSON-serialisable)")
         _check_range("queue_lengths", self.queue_lengths, 0, self.queue_limit)
         _check_range("active_ue", self.active_ue, -1, ue_count - 1)
-        _check_range("uav_sector", self.uav_sector, 0, self.sector_count - 1)
+        _check_range("uav_sector_before", self.uav_sector_before, 0, self.sector_count - 1)
         _check_range("ue_sectors", self.ue_sectors, 0, self.sector_count - 1)
         _check_range("ue", self.ue, 0, ue_count - 1)
         _check_range("move", self.move, 0, 2)
@@ -164,12 +169,14 @@ class Samples:
 
     # -- derived ----------------------------------------------------------------------------
     def distances(self) -> np.ndarray:
-        """``(n, N)`` int8: circular sector distance from ``uav_sector`` to each UE's sector.
+        """``(n, N)`` int8: circular sector distance from ``uav_sector_before`` to each UE's
+        sector.
 
         Same semantics as ``unvail_model.orbit.sector_distance`` (``0 <= d <= sector_count/2``),
         measured from the UAV's sector before the move.
         """
-        d = np.abs(self.ue_sectors.astype(np.int16) - self.uav_sector.astype(np.int16)[:, None])
+        d: np.ndarray = np.abs(self.ue_sectors.astype(np.int16)
+                               - self.uav_sector_before.astype(np.int16)[:, None])
         d = np.where(d > self.sector_count // 2, self.sector_count - d, d)
         return d.astype(np.int8)
 
@@ -257,7 +264,7 @@ class SampleRecorder:
         return Samples(
             queue_lengths=np.array(self._q, dtype=np.int16).reshape(n, ue_count),
             active_ue=np.array(c[0], dtype=np.int8),
-            uav_sector=np.array(c[1], dtype=np.int8),
+            uav_sector_before=np.array(c[1], dtype=np.int8),
             ue_sectors=np.array(self._sector_rows, dtype=np.int8).reshape(n, ue_count),
             ue=np.array(c[2], dtype=np.int8), move=np.array(c[3], dtype=np.int8),
             run=np.array(c[4], dtype=np.int32), frame=np.array(c[5], dtype=np.int32),
@@ -353,11 +360,13 @@ def load_samples(path: str | Path) -> Samples:
     try:
         with np.load(p, allow_pickle=False) as npz:
             present = set(npz.files)
+            present |= {new for old, new in _RENAMED.items() if old in present}
             missing = [name for name in (*ARRAY_FIELDS, "metadata") if name not in present]
             if missing:
                 raise DatasetError(f"data set {p} lacks the arrays {', '.join(missing)}; it "
                                    "was not written by save_samples or is damaged")
-            arrays = {name: npz[name] for name in ARRAY_FIELDS}
+            old = {new: old for old, new in _RENAMED.items() if old in npz.files}
+            arrays = {name: npz[old.get(name, name)] for name in ARRAY_FIELDS}
             raw = npz["metadata"]
     except DatasetError:
         raise

@@ -19,21 +19,73 @@ with its bias and the bias gradient falls out of the weight gradient's product. 
 the standard one (softmax cross-entropy, mean over the batch, ReLU); the tests compare a step
 with autograd + ``torch.optim.Adam``.
 
-TorchScript (``torch.jit.script``) is deprecated in torch 2.x; it is used because it runs the
-loop without Python's per-op cost. If scripting fails, the identical Python function runs
-eagerly (same numbers, about 1.5x slower).
+**The thermometer-coded first layer** (``FlatMlp(..., thermometer=(N, queue_limit))``, the
+``full`` features). Its input is never built: UE ``i``'s ``queue_limit`` inputs
+``queue_length[i]>=j`` only say which of the layer's columns add up, so its output for a state
+is the bias, plus for each UE the sum of the first ``q_i`` columns of its block (a row of the
+cumulative-sum table ``BcPolicy`` uses), plus the active UE's column. Within one batch, the
+columns of UE ``i`` between two consecutive queue lengths of the batch are always added
+together, so the layer works on these *segments*: ``seg`` maps each input row to its segment
+(``ThermometerCode``), the forward pass sums the weight rows per segment (``index_add_``) and
+multiplies the at most ``N * (b + 1) + N + 1`` segment sums by the batch's segment code (is
+``q_i`` of the sample at least the segment's queue length; the active UE one-hot; a row of
+ones for the bias), which sums exactly each state's table rows. The backward pass is the same
+product transposed: the gradient of a segment, copied back to each of its rows
+(``index_select``), is the dense layer's gradient of those rows, because they had equal inputs
+in every sample of the batch; rows above the batch's longest queue get an exact zero. A plain
+cumulative-sum table was slower: ``torch.cumsum`` runs a scalar loop (about 30 us for the 40 x
+1 000 weights, more than the dense product) and the reverse cumulative sum of the backward
+pass costs as much again. The layer's weights are stored transposed, ``(in + 1, out)``, so
+segments are rows; ``A[0]`` is then a strided view with ``nn.Linear``'s layout, and the
+checkpoint does not change.
+
+TorchScript and the fused Adam kernel are private or deprecated API of torch; they live in
+``torch_compat``. Engines: ``"torchscript"`` (scripted loop, fused kernel), ``"eager"`` (the same
+Python function unscripted, fused kernel; about 1.5x slower) and ``"public"`` (eager, with
+``torch.optim.Adam``; used when ``torch_compat.PRIVATE`` is false).
 """
 
 from __future__ import annotations
 
 import itertools
-import warnings
 from collections.abc import Callable
 from typing import Any, List  # noqa: UP035 - TorchScript needs typing.List
 
+import numpy as np
 import torch
 
-__all__ = ["FlatMlp", "train_chunk", "scripted_chunk"]
+from . import torch_compat
+from .torch_compat import fused_adam_
+
+__all__ = ["FlatMlp", "ThermometerCode", "ENGINES", "train_chunk", "thermometer_chunk",
+           "scripted_chunk"]
+
+ENGINES = ("auto", "torchscript", "eager", "public")
+
+
+def upper_forward_backward(neg_y: torch.Tensor, z_out: torch.Tensor, inv_b: float,
+                           A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
+                           gA: List[torch.Tensor], HT: List[torch.Tensor],  # noqa: UP006
+                           HTs: List[torch.Tensor], HTT: List[torch.Tensor],  # noqa: UP006
+                           dT: List[torch.Tensor],  # noqa: UP006
+                           delta: torch.Tensor) -> torch.Tensor:
+    """Everything above the first layer, whose ReLU output the caller put into ``HTs[0]``:
+    forward, loss gradient and backward down to the first layer's pre-activation, whose
+    gradient ``(out_0, b)`` is returned; the upper layers' gradients go into ``gA[1:]``."""
+    last = len(A) - 1
+    for j in range(1, last):
+        torch.mm(A[j], HT[j - 1], out=HTs[j]).relu_()
+    z = torch.mm(HTT[last - 1], A[last].t(), out=z_out)
+    torch.add(neg_y, torch.softmax(z, 1), alpha=inv_b, out=delta)
+    d_top = delta.t()
+    torch.mm(d_top, HTT[last - 1], out=gA[last])
+    d: torch.Tensor = torch.ops.aten.threshold_backward(
+        torch.mm(AwT[last], d_top, out=dT[last - 1]), HTs[last - 1], 0.0)
+    for j in range(last - 1, 0, -1):
+        torch.mm(d, HTT[j - 1], out=gA[j])
+        d = torch.ops.aten.threshold_backward(torch.mm(AwT[j], d, out=dT[j - 1]),
+                                              HTs[j - 1], 0.0)
+    return d
 
 
 def forward_backward(x_t: torch.Tensor, neg_y: torch.Tensor, z_out: torch.Tensor,
@@ -49,39 +101,33 @@ def forward_backward(x_t: torch.Tensor, neg_y: torch.Tensor, z_out: torch.Tensor
     minus the one-hot labels times ``inv_b``. ``HT``/``HTs``/``HTT``/``dT``/``delta`` are
     scratch buffers for this batch size (``_Buffers``).
     """
-    last = len(A) - 1
     torch.mm(A[0], x_t, out=HTs[0]).relu_()
-    for j in range(1, last):
-        torch.mm(A[j], HT[j - 1], out=HTs[j]).relu_()
-    z = torch.mm(HTT[last - 1], A[last].t(), out=z_out)
-    torch.add(neg_y, torch.softmax(z, 1), alpha=inv_b, out=delta)
-    d_top = delta.t()
-    torch.mm(d_top, HTT[last - 1], out=gA[last])
-    d = torch.ops.aten.threshold_backward(torch.mm(AwT[last], d_top, out=dT[last - 1]),
-                                          HTs[last - 1], 0.0)
-    for j in range(last - 1, 0, -1):
-        torch.mm(d, HTT[j - 1], out=gA[j])
-        d = torch.ops.aten.threshold_backward(torch.mm(AwT[j], d, out=dT[j - 1]),
-                                              HTs[j - 1], 0.0)
+    d = upper_forward_backward(neg_y, z_out, inv_b, A, AwT, gA, HT, HTs, HTT, dT, delta)
     torch.mm(d, x_t.t(), out=gA[0])
     return 0
 
 
-def adam_step(params: List[torch.Tensor], grads: List[torch.Tensor],  # noqa: UP006
-              exp_avgs: List[torch.Tensor], exp_avg_sqs: List[torch.Tensor],  # noqa: UP006
-              steps: List[torch.Tensor], lr: float, beta1: float, beta2: float,  # noqa: UP006
-              eps: float) -> int:
-    """One fused Adam update (torch's ``Adam(fused=True)`` kernel).
+def thermometer_forward_backward(seg: torch.Tensor, code: torch.Tensor, w0t: torch.Tensor,
+                                 g0t: torch.Tensor, s: torch.Tensor, gs: torch.Tensor,
+                                 neg_y: torch.Tensor, z_out: torch.Tensor, inv_b: float,
+                                 A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
+                                 gA: List[torch.Tensor], HT: List[torch.Tensor],  # noqa: UP006
+                                 HTs: List[torch.Tensor],  # noqa: UP006
+                                 HTT: List[torch.Tensor],  # noqa: UP006
+                                 dT: List[torch.Tensor],  # noqa: UP006
+                                 delta: torch.Tensor) -> int:
+    """``forward_backward`` with the thermometer-coded first layer on segments (module doc).
 
-    The one-element lists must come from the caller as they are: TorchScript drops an in-place
-    op on a list built, or taken out of a nested list, inside the function as dead code; it
-    keeps writes to lists that are arguments of the scripted function.
+    ``seg`` ``(in + 1,)``: the segment of each input row (``ThermometerCode``); ``code``
+    ``(slots, b)``: the batch's segment code; ``w0t``/``g0t`` ``(in + 1, out_0)``: the first
+    layer's weights and gradient, transposed; ``s``/``gs`` ``(slots, out_0)``: scratch.
     """
-    no_max: List[torch.Tensor] = []  # noqa: UP006
-    steps[0].add_(1.0)
-    torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, no_max, steps, lr=lr,
-                       beta1=beta1, beta2=beta2, weight_decay=0.0, eps=eps, amsgrad=False,
-                       maximize=False)
+    s.zero_()
+    s.index_add_(0, seg, w0t)
+    torch.mm(s.t(), code, out=HTs[0]).relu_()
+    d = upper_forward_backward(neg_y, z_out, inv_b, A, AwT, gA, HT, HTs, HTT, dT, delta)
+    torch.mm(code, d.t(), out=gs)
+    torch.index_select(gs, 0, seg, out=g0t)
     return 0
 
 
@@ -99,7 +145,7 @@ def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
     minus the one-hot labels divided by ``batch``. Each step writes its batch's logits (before
     the update) into ``logits[start + k * batch ...]``; the learning rate of step ``it`` is
     ``lr0 / (1 + decay * it)`` with ``it = it0 + k``. ``params .. steps`` are the one-element
-    Adam lists over the flat parameter tensor (see ``adam_step``).
+    Adam lists over the flat parameter tensor (``torch_compat.fused_adam_``).
     """
     inv_b = 1.0 / batch
     for k in range(count):
@@ -107,30 +153,107 @@ def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
         forward_backward(XT.narrow(1, s, batch), negY.narrow(0, s, batch),
                          logits.narrow(0, s, batch), inv_b, A, AwT, gA, bufs[0], bufs[1],
                          bufs[2], bufs[3], bufs[4][0])
-        adam_step(params, grads, exp_avgs, exp_avg_sqs, steps,
-                  lr0 / (1.0 + decay * (it0 + k)), beta1, beta2, eps)
+        fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps,
+                    lr0 / (1.0 + decay * (it0 + k)), beta1, beta2, eps)
     return count
 
 
-_SCRIPTED: list[Callable[..., int]] = []
+def thermometer_chunk(seg: torch.Tensor, code: torch.Tensor, negY: torch.Tensor,
+                      logits: torch.Tensor, start: int, count: int, batch: int,
+                      A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
+                      gA: List[torch.Tensor], first: List[torch.Tensor],  # noqa: UP006
+                      bufs: List[List[torch.Tensor]],  # noqa: UP006
+                      params: List[torch.Tensor], grads: List[torch.Tensor],  # noqa: UP006
+                      exp_avgs: List[torch.Tensor],  # noqa: UP006
+                      exp_avg_sqs: List[torch.Tensor],  # noqa: UP006
+                      steps: List[torch.Tensor], lr0: float, decay: float,  # noqa: UP006
+                      it0: int, beta1: float, beta2: float, eps: float) -> int:
+    """``train_chunk`` for the thermometer-coded first layer: step ``k`` trains on the batch of
+    ``seg[k]`` ``(in + 1,)`` and ``code[k]`` ``(slots, batch)`` (``ThermometerCode.prepare``),
+    with the labels and logits of rows ``start + k * batch ...``. ``first`` is ``[w0t, g0t, s,
+    gs]`` (``thermometer_forward_backward``)."""
+    inv_b = 1.0 / batch
+    for k in range(count):
+        s = start + k * batch
+        thermometer_forward_backward(seg[k], code[k], first[0], first[1], first[2], first[3],
+                                     negY.narrow(0, s, batch), logits.narrow(0, s, batch),
+                                     inv_b, A, AwT, gA, bufs[0], bufs[1], bufs[2], bufs[3],
+                                     bufs[4][0])
+        fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps,
+                    lr0 / (1.0 + decay * (it0 + k)), beta1, beta2, eps)
+    return count
 
 
 def scripted_chunk() -> tuple[Callable[..., int], str]:
     """``(function, engine)``: the TorchScript ``train_chunk``, or the eager one if scripting
     is unavailable (``engine`` says which: ``"torchscript"`` or ``"eager"``)."""
-    if not _SCRIPTED:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                fn = torch.jit.script(train_chunk)
-            # guard against the dead-code pitfall above: the Adam update must survive
-            if "_fused_adam_" not in str(fn.inlined_graph):
-                raise RuntimeError("TorchScript dropped the Adam update")
-            _SCRIPTED.append(fn)
-        except Exception:
-            _SCRIPTED.append(train_chunk)
-    fn = _SCRIPTED[0]
-    return fn, "eager" if fn is train_chunk else "torchscript"
+    fn = torch_compat.script(train_chunk, keep=("_fused_adam_",))
+    return (fn, "torchscript") if fn is not None else (train_chunk, "eager")
+
+
+class ThermometerCode:
+    """Per-batch segments of the thermometer-coded first layer (``_fastmlp``'s module doc).
+
+    For ``ue_count`` UEs whose queues hold ``queue_limit`` packets, input rows are ordered as
+    ``features.feature_spec("full", ...)`` orders them, then the bias: row ``i * limit + j - 1``
+    is ``queue_length[i]>=j``, rows ``N * limit + p`` the active UE one-hot, the last one the
+    bias. A batch of ``b`` states has ``slots(b) = N * (b + 1) + N + 1`` segments: UE ``i``'s
+    ``b + 1`` (segment ``k`` holds the rows ``j`` where exactly ``k`` of the batch's queue
+    lengths are below ``j``; segment ``b``, above every queue length, is always zero), then one
+    per active UE and one for the bias.
+    """
+
+    def __init__(self, ue_count: int, queue_limit: int) -> None:
+        self.ue_count = int(ue_count)
+        self.queue_limit = int(queue_limit)
+        self.rows = self.ue_count * self.queue_limit + self.ue_count + 1
+        self._buffers: dict[tuple[int, int], list[Any]] = {}
+
+    def slots(self, batch: int) -> int:
+        return self.ue_count * (batch + 1) + self.ue_count + 1
+
+    def _buffer(self, count: int, batch: int) -> list[Any]:
+        key = (count, batch)
+        if key not in self._buffers:
+            n, limit = self.ue_count, self.queue_limit
+            base = n * (batch + 1)
+            seg = torch.empty(count, self.rows, dtype=torch.int64)
+            seg[:, n * limit:] = base + torch.arange(n + 1)    # active UE rows, the bias row
+            code = torch.zeros(count, self.slots(batch), batch)
+            code[:, base + n] = 1.0                            # the bias's row of ones
+            code_np = code.numpy()
+            self._buffers[key] = [
+                seg, code, seg[:, :n * limit].view(count, n, limit),
+                code_np[:, :base].reshape(count, n, batch + 1, batch)[:, :, :batch],
+                code_np[:, base:base + n],
+                torch.arange(count * n).view(count, n, 1) * (limit + 1),
+                torch.arange(n).view(1, n, 1) * (batch + 1)]
+        return self._buffers[key]
+
+    def prepare(self, queue_lengths: np.ndarray, active_ue: np.ndarray, batch: int
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(seg, code)`` of consecutive batches of ``batch`` states: ``seg`` ``(count,
+        rows)`` int64, ``code`` ``(count, slots(batch), batch)`` float32, where ``count =
+        len(queue_lengths) // batch`` (``len`` must be a multiple of ``batch``). The tensors
+        are reused by the next call with the same ``count`` and ``batch``."""
+        q = np.asarray(queue_lengths)
+        m, n, limit, b = len(q), self.ue_count, self.queue_limit, int(batch)
+        count = m // b
+        if q.ndim != 2 or q.shape[1] != n or count * b != m or count == 0:
+            raise ValueError(f"queue lengths of shape {q.shape}: expected (k * {b}, {n})")
+        seg, code, ue_seg, ue_code, active_code, bins0, seg0 = self._buffer(count, b)
+        qb = np.ascontiguousarray(np.clip(q, 0, limit).astype(np.int16, copy=False)
+                                  .reshape(count, b, n).transpose(0, 2, 1))   # (count, N, b)
+        # segment k < b of UE i: is q_i of the sample at least the k-th shortest queue
+        np.greater_equal(qb[:, :, None, :], np.sort(qb, axis=2)[:, :, :, None], out=ue_code,
+                         casting="unsafe")
+        np.equal(np.asarray(active_ue).reshape(count, 1, b), np.arange(n).reshape(1, n, 1),
+                 out=active_code, casting="unsafe")
+        # segment of row (i, j): i * (b + 1) + how many of the batch's q_i are below j
+        below = torch.bincount((torch.from_numpy(qb) + bins0).view(-1),
+                               minlength=count * n * (limit + 1)).view(count, n, limit + 1)
+        torch.add(torch.cumsum(below, 2)[:, :, :limit], seg0, out=ue_seg)
+        return seg, code
 
 
 class _Buffers:
@@ -148,15 +271,28 @@ class _Buffers:
 class FlatMlp:
     """The parameters and Adam state of an MLP in one flat tensor, and its training steps.
 
-    ``sizes`` are the layer widths, input first (at least one hidden layer). Run it with one
-    intra-op thread (``torch.set_num_threads(1)``).
+    ``sizes`` are the layer widths, input first (at least one hidden layer). ``thermometer =
+    (ue_count, queue_limit)`` trains the first layer on the ``full`` features' thermometer code
+    without building it (``run_states``; ``sizes[0]`` must be that code's width). ``engine``:
+    one of ``ENGINES`` (``"auto"``: TorchScript if ``torch_compat`` allows it, else the best
+    that does). Run it with one intra-op thread (``torch.set_num_threads(1)``).
     """
 
     def __init__(self, sizes: tuple[int, ...], *, beta1: float = 0.9, beta2: float = 0.999,
-                 eps: float = 1e-7) -> None:
+                 eps: float = 1e-7, thermometer: tuple[int, int] | None = None,
+                 engine: str = "auto") -> None:
         if len(sizes) < 3:
             raise ValueError("FlatMlp needs at least one hidden layer")
+        if engine not in ENGINES:
+            raise ValueError(f"engine {engine!r}: choose one of {', '.join(ENGINES)}")
         self.sizes = sizes
+        self.code: ThermometerCode | None = None
+        if thermometer is not None:
+            self.code = ThermometerCode(*thermometer)
+            if self.code.rows != sizes[0] + 1:
+                raise ValueError(f"a thermometer code of {thermometer[0]} UEs x "
+                                 f"{thermometer[1]} packets has {self.code.rows - 1} inputs, "
+                                 f"not {sizes[0]}")
         self.offsets: list[int] = []
         total = 0
         for a, b in itertools.pairwise(sizes):
@@ -172,13 +308,34 @@ class FlatMlp:
         self.AwT = [a[:, :-1].t() for a in self.A]
         self.beta1, self.beta2, self.eps = beta1, beta2, eps
         self._buffers: dict[int, _Buffers] = {}
+        self._first: dict[int, list[torch.Tensor]] = {}
         self._adam = [[self.flat], [self.grad], [self.exp_avg], [self.exp_avg_sq], [self.step]]
-        self.chunk, self.engine = scripted_chunk()
+        self._public: torch_compat.PublicAdam | None = None
+        fn = train_chunk if self.code is None else thermometer_chunk
+        scripted = (torch_compat.script(fn, keep=("_fused_adam_",))
+                    if engine in ("auto", "torchscript") else None)
+        if engine == "torchscript" and scripted is None:
+            why = torch_compat.REASON or "scripting failed"
+            raise RuntimeError(f"TorchScript is unavailable here ({why}); use engine='auto'")
+        if scripted is not None:
+            self.engine = "torchscript"
+        elif engine == "eager" or (engine == "auto" and torch_compat.PRIVATE):
+            self.engine = "eager"
+        else:
+            self.engine = "public"
+            self._public = torch_compat.PublicAdam(self.flat, self.grad, beta1=beta1,
+                                                   beta2=beta2, eps=eps)
+        self.chunk: Callable[..., int] = scripted if scripted is not None else fn
 
     def _views(self, t: torch.Tensor) -> list[torch.Tensor]:
-        return [t[o:o + b * (a + 1)].view(b, a + 1)
-                for o, (a, b) in zip(self.offsets, itertools.pairwise(self.sizes),
-                                     strict=True)]
+        views = []
+        for j, (o, (a, b)) in enumerate(zip(self.offsets, itertools.pairwise(self.sizes),
+                                             strict=True)):
+            block = t[o:o + b * (a + 1)]
+            # the thermometer layer is stored (in + 1, out): its segments are rows
+            views.append(block.view(a + 1, b).t() if j == 0 and self.code is not None
+                         else block.view(b, a + 1))
+        return views
 
     @property
     def parameter_count(self) -> int:
@@ -198,28 +355,112 @@ class FlatMlp:
                 layer.weight.copy_(a[:, :-1])
                 layer.bias.copy_(a[:, -1])
 
+    def _scratch(self, batch: int) -> _Buffers:
+        buf = self._buffers.get(batch)
+        if buf is None:
+            buf = self._buffers[batch] = _Buffers(self.sizes, batch)
+        return buf
+
     def run(self, XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
             start: int, count: int, batch: int, *, lr0: float, decay: float,
             iteration: int) -> int:
         """``count`` steps of batch ``batch`` from column ``start`` (see ``train_chunk``)."""
-        buf = self._buffers.get(batch)
-        if buf is None:
-            buf = self._buffers[batch] = _Buffers(self.sizes, batch)
+        if self.code is not None:
+            raise RuntimeError("this FlatMlp trains a thermometer-coded layer: use run_states")
+        buf = self._scratch(batch)
         with torch.no_grad():
-            return self.chunk(XT, negY, logits, start, count, batch, self.A, self.AwT, self.gA,
-                              buf.lists, *self._adam, float(lr0), float(decay), int(iteration),
-                              self.beta1, self.beta2, self.eps)
+            if self._public is None:
+                return self.chunk(XT, negY, logits, start, count, batch, self.A, self.AwT,
+                                  self.gA, buf.lists, *self._adam, float(lr0), float(decay),
+                                  int(iteration), self.beta1, self.beta2, self.eps)
+            h, inv_b = buf.lists, 1.0 / batch
+            for k in range(count):
+                s = start + k * batch
+                forward_backward(XT.narrow(1, s, batch), negY.narrow(0, s, batch),
+                                 logits.narrow(0, s, batch), inv_b, self.A, self.AwT, self.gA,
+                                 h[0], h[1], h[2], h[3], h[4][0])
+                self._public.step(lr0 / (1.0 + decay * (iteration + k)))
+            return count
+
+    def run_states(self, queue_lengths: np.ndarray, active_ue: np.ndarray,
+                   negY: torch.Tensor, logits: torch.Tensor, batch: int, *, lr0: float,
+                   decay: float, iteration: int) -> int:
+        """Steps on consecutive batches of ``batch`` states (``queue_lengths`` ``(count *
+        batch, N)``, ``active_ue`` ``(count * batch,)``, -1 for none) with the thermometer-
+        coded first layer; ``negY`` and ``logits`` are those states' rows (``train_chunk``).
+        Returns ``count``."""
+        if self.code is None:
+            raise RuntimeError("run_states needs FlatMlp(..., thermometer=(ue_count, limit))")
+        seg, code = self.code.prepare(queue_lengths, active_ue, batch)
+        count = int(seg.shape[0])
+        buf = self._scratch(batch)
+        first = self._first.get(batch)
+        if first is None:
+            slots = self.code.slots(batch)
+            first = self._first[batch] = [self.A[0].t(), self.gA[0].t(),
+                                          torch.zeros(slots, self.sizes[1]),
+                                          torch.empty(slots, self.sizes[1])]
+        with torch.no_grad():
+            if self._public is None:
+                return self.chunk(seg, code, negY, logits, 0, count, batch, self.A, self.AwT,
+                                  self.gA, first, buf.lists, *self._adam, float(lr0),
+                                  float(decay), int(iteration), self.beta1, self.beta2,
+                                  self.eps)
+            h, inv_b = buf.lists, 1.0 / batch
+            w0t, g0t, s0, gs0 = first
+            for k in range(count):
+                s = k * batch
+                thermometer_forward_backward(seg[k], code[k], w0t, g0t, s0, gs0,
+                                             negY.narrow(0, s, batch),
+                                             logits.narrow(0, s, batch), inv_b, self.A,
+                                             self.AwT, self.gA, h[0], h[1], h[2], h[3],
+                                             h[4][0])
+                self._public.step(lr0 / (1.0 + decay * (iteration + k)))
+            return count
+
+    def _upper_logits(self, h: torch.Tensor) -> torch.Tensor:
+        last = len(self.A) - 1
+        for j in range(1, last + 1):
+            a = self.A[j]
+            h = torch.addmm(a[:, -1], h, a[:, :-1].t())
+            if j < last:
+                h.relu_()
+        return h
 
     @torch.no_grad()
     def logits(self, x: torch.Tensor, rows: int = 16_384) -> torch.Tensor:
         """Logits of ``x`` ``(n, in)`` with the current weights, in blocks of ``rows``."""
         out = torch.empty(x.shape[0], self.sizes[-1])
-        last = len(self.A) - 1
+        a = self.A[0]
         for s in range(0, x.shape[0], rows):
-            h = x[s:s + rows]
-            for j, a in enumerate(self.A):
-                h = torch.addmm(a[:, -1], h, a[:, :-1].t())
-                if j < last:
-                    h.relu_()
-            out[s:s + rows] = h
+            out[s:s + rows] = self._upper_logits(
+                torch.addmm(a[:, -1], x[s:s + rows], a[:, :-1].t()).relu_())
+        return out
+
+    @torch.no_grad()
+    def state_logits(self, queue_lengths: np.ndarray, active_ue: np.ndarray,
+                     rows: int = 16_384) -> torch.Tensor:
+        """Logits of the states with the thermometer-coded first layer as table lookups (the
+        cumulative sums of each UE's columns, summed in float64 and rounded once, as
+        ``BcPolicy`` does), in blocks of ``rows``."""
+        if self.code is None:
+            raise RuntimeError("state_logits needs FlatMlp(..., thermometer=(ue_count, limit))")
+        n, limit = self.code.ue_count, self.code.queue_limit
+        w = self.A[0].t().double()   # (in + 1, out)
+        table = torch.zeros(n, limit + 1, w.shape[1], dtype=torch.float64)
+        torch.cumsum(w[:n * limit].reshape(n, limit, -1), 1, out=table[:, 1:])
+        active = torch.cat([w[n * limit:n * limit + n], torch.zeros(1, w.shape[1],
+                                                                    dtype=torch.float64)])
+        active += w[-1]
+        table32, active32 = table.reshape(n * (limit + 1), -1).float(), active.float()
+        offsets = torch.arange(n) * (limit + 1)
+        q_all = torch.from_numpy(np.clip(np.asarray(queue_lengths), 0, limit).astype(np.int64))
+        p_all = torch.from_numpy(np.asarray(active_ue).astype(np.int64))
+        out = torch.empty(len(q_all), self.sizes[-1])
+        for s in range(0, len(q_all), rows):
+            q, p = q_all[s:s + rows], p_all[s:s + rows]
+            h = active32[torch.where(p >= 0, p, n)]
+            for i in range(n):
+                h += table32[offsets[i] + q[:, i]]
+            out[s:s + rows] = self._upper_logits(h.relu_())
         return out

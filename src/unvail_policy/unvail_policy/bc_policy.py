@@ -121,14 +121,15 @@ class BcPolicy:
 
     def decide(self, obs: Observation) -> tuple[int, int]:
         k = int(self.logits(obs).argmax())
-        return k, movement_rule(obs.uav_sector, obs.ue_sectors[k], self._sector_count)
+        return k, movement_rule(obs.uav_sector_before, obs.ue_sectors[k], self._sector_count)
 
     def logits_batch(self, x: np.ndarray) -> np.ndarray:
         """``(n, N)`` outputs of the numpy forward pass for feature rows ``x`` ``(n, dim)``."""
         h = np.asarray(x, dtype=np.float32)
         for w, b in self._hidden:
             h = np.maximum(h @ w + b, 0.0)
-        return h @ self._w_out + self._b_out
+        out: np.ndarray = h @ self._w_out + self._b_out
+        return out
 
     def decide_batch(self, samples: Samples) -> tuple[np.ndarray, np.ndarray]:
         """``(ue, move)`` int8 arrays of the decisions on every sample's state (offline checks).
@@ -157,4 +158,5 @@ class BcPolicy:
                 h = np.maximum(h @ w + b, 0.0)
             ue[s:s + rows] = (h @ self._w_out + self._b_out).argmax(1)
         target = samples.ue_sectors[np.arange(len(samples)), ue]
-        return ue, movement_rule_batch(samples.uav_sector, target, samples.sector_count)
+        return ue, movement_rule_batch(samples.uav_sector_before, target,
+                                       samples.sector_count)

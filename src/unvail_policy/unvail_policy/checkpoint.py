@@ -16,8 +16,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,34 +23,19 @@ from typing import Any
 import torch
 
 from unvail_model.config import ScenarioConfig
+from unvail_model.output import write_atomic
 
 from .errors import CheckpointError, PolicyError
 from .features import FEATURE_SETS, FeatureSpec, Featurizer, feature_spec
 from .network import BcNetwork, NetworkConfig
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "WEIGHTS_FILE", "CONFIG_FILE",
-           "TrainedModel", "save_checkpoint", "load_checkpoint", "write_atomic"]
+           "TrainedModel", "save_checkpoint", "load_checkpoint"]
 
 CHECKPOINT_FORMAT = "unvail-bc-checkpoint"
 CHECKPOINT_VERSION = 2
 WEIGHTS_FILE = "weights.pt"
 CONFIG_FILE = "config.json"
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temp file in the same directory and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,8 +38,10 @@ paper set: q - 100 (packets)                        98.00 %    --
 
 (Closed loop: the learner against the expert on runs 1000-1004 x 50 frames, direct engine,
 mean per frame relative to the expert; ``docs/dagger.md`` has DAgger on top.) The cost is the
-width: 1 005 inputs instead of 10 make a training step about twice as long; the UAV node
-does not pay it, because ``BcPolicy`` turns the first layer into a sum of table rows.
+width, 1 005 inputs instead of 10, and mostly hidden: the UAV node turns the first layer into
+a sum of table rows (``BcPolicy``), and training never builds the code (the first layer trains
+on the batch's queue lengths, ``_fastmlp``); what remains is Adam on 40 x 1 006 weights
+instead of 40 x 11 (``benchmarks/train.py`` measures both sets side by side).
 
 Earlier designs (test accuracy, paper recipe): q / 200 with the one-hot and the sector
 distances / 18, 98.88 %; q in packets with the one-hot, 99.52 / 99.32 / 99.32 % (seeds 0-2);
@@ -51,7 +53,7 @@ queue range instead of at an empty queue: 98.00 / 98.04 / 97.94 % against 97.60 
 
 Both paths (vectorised for ``Samples`` and arrays, one ``Observation`` at a time for the UAV
 node) produce the same float32 values; the tests check it. A thermometer-coded data set is
-``queue_limit`` times wider than its queue lengths, so training codes it a chunk at a time
+``queue_limit`` times wider than its queue lengths, so evaluation codes it a chunk at a time
 (``Featurizer.encode``) instead of holding the whole matrix.
 """
 

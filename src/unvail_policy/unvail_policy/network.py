@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -89,14 +89,15 @@ class BcNetwork(nn.Module):
         """``[(W (in, out), b (out,))]`` as contiguous float32 copies, for a numpy forward."""
         return [(np.ascontiguousarray(layer.weight.detach().cpu().numpy().T, dtype=np.float32),
                  np.ascontiguousarray(layer.bias.detach().cpu().numpy(), dtype=np.float32))
-                for layer in self.layers]
+                for layer in cast("Iterable[nn.Linear]", self.layers)]
 
 
 def glorot_init_(network: BcNetwork, generator: torch.Generator) -> BcNetwork:
     """Keras' default initialisation: weights uniform in ``+-sqrt(6 / (fan_in + fan_out))``,
     biases zero. Draws only from ``generator``."""
     with torch.no_grad():
-        for layer in network.layers:
+        # Every layer is an nn.Linear; ModuleList types its items as Module.
+        for layer in cast("Iterable[nn.Linear]", network.layers):
             fan_out, fan_in = layer.weight.shape
             limit = math.sqrt(6.0 / (fan_in + fan_out))
             u = torch.rand(layer.weight.shape, generator=generator, dtype=layer.weight.dtype)

@@ -9,13 +9,20 @@ from pathlib import Path
 
 from unvail_model.policy import ExpertPolicy, Policy
 
-from .baselines import MaxQueuePolicy, RoundRobinPolicy
+from .baselines import (
+    MaxQueuePolicy,
+    MaxWeightPolicy,
+    NearestPolicy,
+    ProportionalFairPolicy,
+    RoundRobinPolicy,
+)
 from .errors import PolicyError
 
 __all__ = ["POLICY_NAMES", "make_policy"]
 
 #: The policies ``make_policy`` knows, in the order help texts list them.
-POLICY_NAMES = ("expert", "bc", "max_queue", "round_robin")
+POLICY_NAMES = ("expert", "bc", "max_queue", "round_robin", "max_weight", "nearest",
+                "proportional_fair", "human")
 
 
 def make_policy(name: str, *, model_path: str | Path | None = None) -> Policy:
@@ -31,6 +38,16 @@ def make_policy(name: str, *, model_path: str | Path | None = None) -> Policy:
         return MaxQueuePolicy()
     if name == "round_robin":
         return RoundRobinPolicy()
+    if name == "max_weight":
+        return MaxWeightPolicy()
+    if name == "nearest":
+        return NearestPolicy()
+    if name == "proportional_fair":
+        return ProportionalFairPolicy()
+    if name == "human":  # commands come from the UAV node's /uav/command (unvail_teleop)
+        from .human import HumanPolicy
+
+        return HumanPolicy()
     if name == "bc":
         if model_path is None or str(model_path) == "":
             raise PolicyError("policy 'bc' needs model_path: the checkpoint directory written "

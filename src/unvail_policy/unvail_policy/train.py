@@ -22,7 +22,9 @@ Details settled here:
   ``torch.manual_seed(seed)``.
 - Speed: the loop is ``_fastmlp`` (one flat parameter tensor, hand-written backward, fused
   Adam, TorchScript) on one intra-op thread, which measured fastest for batches of 32 (see
-  that module); validation and evaluation use the caller's thread count (an entry point may
+  that module). With ``full`` it trains the first layer on the queue lengths, never building
+  the thermometer code (``FlatMlp.run_states``; validation uses its table lookups, as
+  ``BcPolicy`` does). Validation and evaluation use the caller's thread count (an entry point may
   set ``torch.set_num_threads(2)``). Denormal floats are flushed to zero while training (about
   5 % faster; values below 1e-38 do not matter here) and the default restored afterwards.
 """
@@ -44,16 +46,18 @@ import torch
 from tqdm import tqdm
 
 from unvail_model import rng as rngs
+from unvail_model.output import write_atomic
 from unvail_model.samples import Samples, concat_samples, load_samples
 
 from ._fastmlp import FlatMlp
-from .checkpoint import TrainedModel, save_checkpoint, write_atomic
+from .checkpoint import TrainedModel, save_checkpoint
 from .errors import PolicyError
 from .features import FEATURE_SETS, Featurizer, feature_spec
 from .network import PAPER_HIDDEN, BcNetwork, NetworkConfig, glorot_init_
 
 __all__ = ["TrainConfig", "EvalResult", "TrainResult", "train", "evaluate_samples",
-           "save_history", "train_from_files", "HISTORY_COLUMNS"]
+           "save_history", "train_from_files", "HISTORY_COLUMNS", "TrainingData",
+           "load_training_data", "load_samples_files", "write_training"]
 
 HISTORY_COLUMNS = ("epoch", "loss", "accuracy", "val_loss", "val_accuracy", "learning_rate",
                    "seconds")
@@ -233,11 +237,14 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         else:
             _check_init(init, net_cfg, spec, train_samples)
             network.load_state_dict(init.network.state_dict())
-        mlp = FlatMlp(net_cfg.sizes)
+        # ``full``: the thermometer code is never built; the first layer trains on segments
+        thermometer = spec.name == "full"
+        mlp = FlatMlp(net_cfg.sizes, thermometer=(spec.ue_count, spec.queue_limit)
+                      if thermometer else None)
         mlp.load_linear(network.layers)
         shuffle = torch.Generator().manual_seed(_torch_seed(cfg.seed, _SHUFFLE_STREAM))
         chunk_cols = cfg.chunk_steps * cfg.batch_size
-        xt_ext = torch.ones(spec.dim + 1, min(n, chunk_cols))   # one chunk, + a row of ones
+        xt_ext = torch.ones(spec.dim + 1, 0 if thermometer else min(n, chunk_cols))  # + ones
         xt_np = xt_ext.numpy()
         onehot = torch.nn.functional.one_hot(y_tr, classes).float()
         b = cfg.batch_size
@@ -270,9 +277,13 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                     rows = slice(full_steps * b, n)
                 idx = perm_np[rows]
                 m = len(idx)
-                featurizer.encode_transposed(q_tr[idx], p_tr[idx], xt_np[:-1, :m])
-                mlp.run(xt_ext, neg[rows], logits[rows], 0, count, size, lr0=lr0,
-                        decay=decay, iteration=iteration)
+                if thermometer:
+                    mlp.run_states(q_tr[idx], p_tr[idx], neg[rows], logits[rows], size,
+                                   lr0=lr0, decay=decay, iteration=iteration)
+                else:
+                    featurizer.encode_transposed(q_tr[idx], p_tr[idx], xt_np[:-1, :m])
+                    mlp.run(xt_ext, neg[rows], logits[rows], 0, count, size, lr0=lr0,
+                            decay=decay, iteration=iteration)
                 step += count
                 iteration += count
                 z, y = logits[rows], yp[rows]
@@ -283,7 +294,8 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                 bar.set_postfix(loss=f"{loss_sum / seen:.4f}", acc=f"{correct / seen:.4f}",
                                 refresh=False)
             torch.set_num_threads(threads)
-            val = _metrics(_encoded_logits(mlp.logits, featurizer, q_val, p_val, classes),
+            val = _metrics(mlp.state_logits(q_val, p_val) if thermometer else
+                           _encoded_logits(mlp.logits, featurizer, q_val, p_val, classes),
                            y_val, classes) if n_val else None
             row = {"epoch": epoch, "loss": loss_sum / seen, "accuracy": correct / seen,
                    "val_loss": val.loss if val else float("nan"),
@@ -303,7 +315,7 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
                 "validation_split": ("rng argument" if rng is not None else
                                      f"unvail_model.rng.stream({cfg.seed}, 0, SPLIT)")
                 + f".permutation({n_all}): the first {n_val} for validation",
-                "engine": mlp.engine, "steps": iteration, "seconds": seconds,
+                "training_engine": mlp.engine, "steps": iteration, "seconds": seconds,
                 "samples": {"train": n, "validation": n_val,
                             "test": len(test_samples) if test_samples is not None else 0},
                 "train_data": train_samples.provenance,
@@ -341,16 +353,16 @@ def _check_init(init: TrainedModel, net_cfg: NetworkConfig, spec: Any,
 
 # -- files -------------------------------------------------------------------------------------
 def save_history(out_dir: str | Path, history: Sequence[dict[str, float]]) -> tuple[Path, Path]:
-    """Write ``history.json`` and ``history.csv`` (columns ``HISTORY_COLUMNS``, and
-    ``dagger_round`` when the rows have it) atomically."""
+    """Write ``history.json`` and ``history.csv`` (columns ``HISTORY_COLUMNS``, then any other
+    key the rows have, in order of appearance: DAgger adds ``dagger_round``) atomically."""
     d = Path(out_dir)
     j, c = d / "history.json", d / "history.csv"
     write_atomic(j, (json.dumps(list(history), indent=2) + "\n").encode("utf-8"))
     import io
 
     text = io.StringIO()
-    columns = HISTORY_COLUMNS + (("dagger_round",) if any("dagger_round" in r for r in history)
-                                 else ())
+    extra = dict.fromkeys(k for r in history for k in r if k not in HISTORY_COLUMNS)
+    columns = HISTORY_COLUMNS + tuple(extra)
     w = csv.DictWriter(text, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for row in history:
@@ -359,76 +371,71 @@ def save_history(out_dir: str | Path, history: Sequence[dict[str, float]]) -> tu
     return j, c
 
 
-def _load_all(paths: Sequence[str | Path]) -> Samples:
+def load_samples_files(paths: Sequence[str | Path]) -> Samples:
+    """The data sets ``paths``, concatenated in order."""
     return concat_samples([load_samples(p) for p in paths])
+
+
+@dataclass
+class TrainingData:
+    """What an entry point trains on: the data sets read from files, and the recipe."""
+
+    train: Samples
+    test: Samples | None
+    config: TrainConfig
+    files: dict[str, list[str]]   # provenance: train_files, test_files
+
+
+def load_training_data(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path], *,
+                       features: str, epochs: int = 40, batch_size: int = 32, seed: int = 0,
+                       threads: int = 2, hidden: Sequence[int] = PAPER_HIDDEN) -> TrainingData:
+    """Read the data sets and set up torch as an entry point does: ``torch.manual_seed(seed)``
+    and ``threads`` intra-op threads for loading and evaluation (the loop itself runs on one)."""
+    if not train_paths:
+        raise PolicyError("training needs at least one training data set")
+    torch.manual_seed(seed)
+    torch.set_num_threads(threads)
+    train_set = load_samples_files(train_paths)
+    test_set = load_samples_files(test_paths) if test_paths else None
+    cfg = TrainConfig(features=features, epochs=epochs, batch_size=batch_size, seed=seed,
+                      hidden=tuple(hidden))
+    files = {"train_files": [str(p) for p in train_paths],
+             "test_files": [str(p) for p in test_paths]}
+    return TrainingData(train_set, test_set, cfg, files)
+
+
+def write_training(out_dir: str | Path, result: TrainResult,
+                   history: Sequence[dict[str, Any]] | None = None,
+                   extra_metrics: dict[str, Any] | None = None) -> Path:
+    """Write a training's checkpoint, ``history.json`` / ``history.csv`` (``history``, default
+    the result's) and ``metrics.json`` (features, seconds, steps, ``training_engine`` (the
+    training loop's: torchscript, eager, ...), the sets' metrics, then
+    ``extra_metrics``, which may override them) into ``out_dir``; returns it."""
+    out = Path(out_dir)
+    save_checkpoint(out, result.model)
+    save_history(out, result.history if history is None else history)
+    metrics: dict[str, Any] = {"features": result.config.features, "seconds": result.seconds,
+                               "steps": result.steps, "training_engine": result.engine,
+                               **result.metrics_dict()}
+    metrics.update(extra_metrics or {})
+    write_atomic(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode("utf-8"))
+    return out
 
 
 def train_from_files(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path], *,
                      features: str, out_dir: str | Path, epochs: int = 40,
                      batch_size: int = 32, seed: int = 0, progress: bool = True,
-                     threads: int = 2, hidden: Sequence[int] = PAPER_HIDDEN,
-                     dagger: Any = None, collect: Any = None,
-                     log: Any = None) -> TrainResult:
+                     threads: int = 2, hidden: Sequence[int] = PAPER_HIDDEN) -> TrainResult:
     """Train on the data sets ``train_paths``, test on ``test_paths``, write a checkpoint.
 
     ``out_dir`` receives ``weights.pt``, ``config.json``, ``history.json``, ``history.csv`` and
     ``metrics.json`` (train / validation / test accuracy, loss and confusion matrix). As an
-    entry point it seeds torch (``torch.manual_seed(seed)``) and sets ``threads`` intra-op
-    threads for loading and evaluation; the training loop itself runs on one.
-
-    ``dagger`` (a ``unvail_policy.dagger.DaggerConfig`` with ``iterations >= 1``) and
-    ``collect`` (its collector) add DAgger rounds after the behavioural cloning; then the
-    checkpoint is the last round's learner, the history holds every training's epochs (each
-    row's ``dagger_round``: 0 for the behavioural cloning), and ``metrics.json`` and
-    ``dagger.json`` hold the rounds (``DaggerResult.summary``). Returns the last training.
+    entry point it seeds torch (``load_training_data``). DAgger after the behavioural cloning
+    is ``unvail_policy.dagger.dagger_from_files``, which composes this module's pieces.
     """
-    if not train_paths:
-        raise PolicyError("train_from_files needs at least one training data set")
-    torch.manual_seed(seed)
-    torch.set_num_threads(threads)
-    train_set = _load_all(train_paths)
-    test_set = _load_all(test_paths) if test_paths else None
-    cfg = TrainConfig(features=features, epochs=epochs, batch_size=batch_size, seed=seed,
-                      hidden=tuple(hidden))
-    files = {"train_files": [str(p) for p in train_paths],
-             "test_files": [str(p) for p in test_paths]}
-    result = train(train_set, config=cfg, test_samples=test_set, progress=progress,
-                   provenance=files)
-    history = list(result.history)
-    summary = None
-    if dagger is not None and dagger.iterations + dagger.measure_final > 0:
-        if collect is None:
-            raise PolicyError("DAgger needs a collector (the learner's closed-loop runs)")
-        from .dagger import dagger as run_dagger
-
-        done = run_dagger(train_set, collect=collect, config=dagger, train_config=cfg,
-                          test_samples=test_set, progress=progress, log=log, initial=result,
-                          runs_of=getattr(collect, "runs_of", None))
-        rounds = [r for r in done.rounds if r.total_samples]
-        history = [{**row, "dagger_round": 0} for row in history]
-        if rounds:
-            result = done.result
-            result.model.provenance.update(files)
-            for rnd, hist in zip(rounds, done.histories, strict=True):
-                epochs_before = len(history)
-                history += [{**row, "epoch": epochs_before + row["epoch"],
-                             "dagger_round": rnd.iteration} for row in hist]
-        summary = done.summary()
-        summary["behavioural_cloning"] = {
-            name: {"accuracy": m.accuracy, "loss": m.loss, "samples": m.samples}
-            for name, m in done.initial.metrics.items()}
-        summary["behavioural_cloning_seconds"] = done.initial.seconds
-        result.model.provenance["dagger"] = summary
-    out = Path(out_dir)
-    save_checkpoint(out, result.model)
-    save_history(out, history)
-    metrics: dict[str, Any] = {"features": features, "seconds": result.seconds,
-                               "steps": result.steps, "engine": result.engine,
-                               **result.metrics_dict()}
-    if summary is not None:
-        metrics["dagger"] = summary
-        metrics["seconds"] = summary["behavioural_cloning_seconds"] + sum(
-            r["train_seconds"] for r in summary["rounds"])
-        write_atomic(out / "dagger.json", (json.dumps(summary, indent=2) + "\n").encode())
-    write_atomic(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode("utf-8"))
+    data = load_training_data(train_paths, test_paths, features=features, epochs=epochs,
+                              batch_size=batch_size, seed=seed, threads=threads, hidden=hidden)
+    result = train(data.train, config=data.config, test_samples=data.test, progress=progress,
+                   provenance=data.files)
+    write_training(out_dir, result)
     return result

@@ -110,13 +110,16 @@ class RecordCodec:
 
 
 def raw_publish(publisher: Any) -> Callable[[bytes], None]:
-    """The C-level ``publish_raw`` of an rclpy ``Publisher``, for encoded bytes.
+    """``send(data)``: publish encoded bytes on an rclpy ``Publisher``.
 
-    ``Publisher.publish`` checks the argument's type and guards the handle on every call (a
-    microsecond or two of Python per message); the nodes publish only bytes from these codecs
-    and only from their executor's thread, while the publisher lives, so they skip both.
+    The C-level raw publish where rclpy has it (``Publisher.publish`` checks the
+    argument's type and guards the handle on every call, a microsecond or two of Python per
+    message; the nodes publish only bytes from these codecs, from their executor's thread,
+    while the publisher lives), else ``Publisher.publish``: see ``unvail_ros.compat``.
     """
-    return publisher.handle.publish_raw
+    from .compat import publisher_sender
+
+    return publisher_sender(publisher)
 
 
 _CLOCK = struct.Struct("<4siI")
@@ -129,6 +132,8 @@ def encode_clock(ns: int) -> bytes:
 
 
 def decode_clock(data: bytes | memoryview) -> int:
+    sec: int
+    nsec: int
     sec, nsec = struct.unpack_from("<iI", data, 4)
     return sec * 1_000_000_000 + nsec
 

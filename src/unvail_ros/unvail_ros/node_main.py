@@ -49,6 +49,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     try:
         try:
             node = factory()
+            # Overrides no node reads (a typo) are refused, not ignored (unvail_ros.params).
+            from .params import check_node_overrides
+
+            check_node_overrides(node, sys.argv if args is None else args)
         except UnvailError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2

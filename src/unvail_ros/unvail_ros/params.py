@@ -1,17 +1,34 @@
 """ROS parameters: every scenario field declared once, with a description and a range, then
-copied into the frozen, validating ``ScenarioConfig``."""
+copied into the frozen, validating ``ScenarioConfig``; and the refusal of parameters a node
+does not know (rclpy, with ``automatically_declare_parameters_from_overrides=False``, ignores
+them without a word: a typo would run the defaults)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import fields
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 
-from unvail_model.config import PAPER, ScenarioConfig, scenario_from_parameters
+from unvail_model.config import (
+    PAPER,
+    ScenarioConfig,
+    check_parameter_file,
+    check_parameters,
+    graph_parameter_names,
+    is_standard_parameter,
+    scenario_from_parameters,
+    unknown_parameter_error,
+)
+from unvail_model.errors import ConfigError
 
-__all__ = ["DESCRIPTIONS", "declare_scenario", "declare", "get"]
+from . import compat
+
+__all__ = ["DESCRIPTIONS", "declare_scenario", "declare", "get", "check_node_overrides",
+           "check_parameter_file"]
 
 DESCRIPTIONS: dict[str, str] = {
     "ue_count": "number of UEs N in the cell",
@@ -61,6 +78,9 @@ def declare(node: Node, name: str, default: Any, description: str) -> None:
     config dataclass, which gives better messages than rclpy's type errors)."""
     node.declare_parameter(name, default,
                            ParameterDescriptor(description=description, dynamic_typing=True))
+    example = tuple(default) if isinstance(default, list) else default
+    check_parameters({name: get(node, name)}, {name: example},
+                     f"the parameters of node {node.get_fully_qualified_name()}")
 
 
 def get(node: Node, name: str) -> Any:
@@ -82,9 +102,93 @@ def declare_scenario(node: Node, **overrides: Any) -> ScenarioConfig:
         if node.has_parameter(f.name):
             values[f.name] = get(node, f.name)
             continue
-        node.declare_parameter(f.name, default, _descriptor(f.name, default))
+        try:
+            node.declare_parameter(f.name, default, _descriptor(f.name, default))
+        except InvalidParameterValueException as err:  # outside the descriptor's range
+            raise ConfigError(f"parameter '{f.name}' is invalid: {err}; in the parameters of "
+                              f"node {node.get_fully_qualified_name()}") from None
         v = node.get_parameter(f.name)
         if v.type_ == ParameterType.PARAMETER_NOT_SET:
             continue
         values[f.name] = get(node, f.name)
-    return scenario_from_parameters(values, **overrides)
+    try:
+        return scenario_from_parameters(values, **overrides)
+    except ConfigError as err:
+        raise ConfigError(f"{err}; in the parameters of node "
+                          f"{node.get_fully_qualified_name()}") from None
+
+
+def ros_parameter_arguments(args: Sequence[str]) -> list[tuple[str, str]]:
+    """The ``-p NAME:=VALUE`` / ``--param NAME:=VALUE`` of the ``--ros-args`` parts of a
+    command line, as ``(name, value text)`` in order."""
+    out: list[tuple[str, str]] = []
+    in_ros = False
+    it = iter(args)
+    for arg in it:
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg in ("-p", "--param"):
+            item = next(it, "")
+            name, sep, text = item.partition(":=")
+            if sep and name:
+                out.append((name, text))
+    return out
+
+
+def _same_value(text: str, value: Any) -> bool:
+    """Whether ``-p name:=text`` gives ``value``. Only a clear difference counts (rcl's YAML
+    and Python's differ in corners): a number that is another number or no number, a bool
+    that is not that bool, a string that is another string, a list of another length."""
+    import yaml
+
+    try:
+        parsed = yaml.safe_load(text) if text.strip() else ""
+    except yaml.YAMLError:
+        return True
+    if isinstance(value, bool):
+        return isinstance(parsed, bool) and parsed == value
+    if isinstance(value, (int, float)):
+        try:
+            return float(text) == float(value)
+        except ValueError:
+            return False
+    if isinstance(value, str):
+        return parsed == value if isinstance(parsed, str) else text == value
+    if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+        items = list(value)
+        if not isinstance(parsed, list) or len(parsed) != len(items):
+            return False
+        return all(_same_value(str(a), b) for a, b in zip(parsed, items, strict=True))
+    return True
+
+
+def check_node_overrides(node: Node, args: Sequence[str] | None = None) -> None:
+    """Refuse a parameter override ``node`` got (``--params-file`` or ``-p``) that no node of
+    the graph reads: ``ConfigError`` naming it and the nearest valid name. Call it once every
+    parameter is declared (``run_node`` does, for every node executable).
+
+    Accepted: what ``node`` declared, rclpy's standard parameters (``use_sim_time``,
+    ``qos_overrides.*``), and the parameters of the graph's other nodes, which a ``/**``
+    section or a launcher's shared ``-p`` gives every node.
+
+    With the command line ``args``, a ``-p`` the node did not get is refused too: rcl keeps a
+    parameter file's value over a ``-p`` before the file or of another type, without a word.
+    """
+    declared = set(node.get_parameters_by_prefix(""))
+    known = declared | graph_parameter_names()
+    overrides = compat.parameter_overrides(node)
+    where = f"the overrides of node {node.get_fully_qualified_name()} (--params-file or -p)"
+    for name in overrides:
+        if name in known or is_standard_parameter(name):
+            continue
+        raise unknown_parameter_error(name, where, known)
+    last = dict(ros_parameter_arguments(args or ()))
+    for name, text in last.items():
+        if name in overrides and not _same_value(text, overrides[name]):
+            raise ConfigError(
+                f"-p {name}:={text} did not take effect on node "
+                f"{node.get_fully_qualified_name()}: it has {name} = {overrides[name]!r} from "
+                "--params-file, which rcl keeps over a -p given before the file or with a value "
+                "of another type; give -p after --params-file, with a value of the file's type")

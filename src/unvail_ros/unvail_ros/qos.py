@@ -4,23 +4,48 @@ Lockstep protocol and telemetry topics are reliable with deep history so that a 
 loses a message; protocol topics are transient-local so that a reader matched a moment late still
 gets the first message of a run. ``/clock`` is published reliably; rclpy's time sources subscribe
 best-effort (compatible), the recorder reliably.
+
+Protocol writers also offer automatic liveliness with a lease of ``LIVELINESS_LEASE_S``: DDS
+itself asserts it from the writer's process, so the BS's liveliness events say within about a
+lease that a UE or the UAV died (``kill -9``) or was stopped (``kill -STOP`` stops every thread,
+DDS's too), and that it is back (``SIGCONT``, or a new process). Readers that request no lease
+(the default, infinite) stay compatible. See docs/faults.md.
 """
 
 from __future__ import annotations
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 
-__all__ = ["PROTOCOL_QOS", "TELEMETRY_QOS", "CLOCK_QOS", "RECORDER_QOS"]
+__all__ = ["PROTOCOL_QOS", "TELEMETRY_QOS", "CLOCK_QOS", "RECORDER_QOS", "LIVELINESS_LEASE_S",
+           "LIVELINESS_QOS"]
+
+#: Lease of the protocol writers' automatic liveliness, wall seconds.
+LIVELINESS_LEASE_S = 2.0
 
 PROTOCOL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                          liveliness=LivelinessPolicy.AUTOMATIC,
+                          liveliness_lease_duration=Duration(seconds=LIVELINESS_LEASE_S))
 TELEMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+#: A writer that only carries its node's liveliness (``topics.RECORDER_ALIVE``).
+LIVELINESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE,
+                            liveliness=LivelinessPolicy.AUTOMATIC,
+                            liveliness_lease_duration=Duration(seconds=LIVELINESS_LEASE_S))
 RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)

@@ -19,136 +19,78 @@ follows ``/clock``, but read ``/clock`` raw (8 bytes of CDR) and set the overrid
 
 ``now()`` of such a node is the last ``/clock`` time, exactly as with rclpy's ``TimeSource``;
 if ``use_sim_time`` is switched off and on again, rclpy's own subscription takes over.
+
+The private rclpy internals this needs live in ``unvail_ros.compat`` (capability ``raw_clock``).
+Without them (another rclpy, or ``UNVAIL_COMPAT_FALLBACK``) every function here leaves rclpy's
+own ``TimeSource`` in place: each node subscribes ``/clock`` itself and deserialises it; the
+times every clock shows are the same, the cost per event is higher.
 """
 from __future__ import annotations
 
-import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
-from rclpy.clock import Clock
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.clock import ROSClock
 from rclpy.node import Node
-from rclpy.time import Time
 
-from . import topics
+from . import compat, topics
 
 __all__ = ["use_raw_clock", "share_clock", "ClockSetter", "sim_time_active"]
-
-_ROS_TIME = _rclpy.ClockType.ROS_TIME
-# A time point built from a plain int clock type costs half of one built from the enum (1.5 µs).
-_ROS_TIME_INT = int(_ROS_TIME)
-_TIME_POINT = _rclpy.rcl_time_point_t
-_UNPACK = struct.Struct("<iI").unpack_from
 
 
 def sim_time_active(node: Node) -> bool:
     """Whether ``node``'s clock follows simulated time (``use_sim_time`` is on)."""
-    return bool(node.get_clock().ros_time_is_active)
+    clock = node.get_clock()
+    return isinstance(clock, ROSClock) and bool(clock.ros_time_is_active)
 
 
-def _clock_callback(clocks: Sequence[Clock], last: Time) -> Callable[[bytes], None]:
-    """A raw ``/clock`` callback that sets every clock in ``clocks`` and keeps ``last`` (the
-    ``TimeSource``'s last time, from which ``attach_clock`` starts a new clock) current."""
-    setters = tuple(c.handle.set_ros_time_override for c in clocks)
-
-    if len(setters) == 1:
-        (set_one,) = setters
-
-        def on_clock(data: bytes) -> None:
-            sec, nsec = _UNPACK(data, 4)
-            point = _TIME_POINT(sec * 1_000_000_000 + nsec, _ROS_TIME_INT)
-            set_one(point)
-            last._time_handle = point
-    else:
-        def on_clock(data: bytes) -> None:
-            sec, nsec = _UNPACK(data, 4)
-            point = _TIME_POINT(sec * 1_000_000_000 + nsec, _ROS_TIME_INT)
-            for set_ros_time in setters:
-                set_ros_time(point)
-            last._time_handle = point
-    return on_clock
-
-
-def _last_time(nodes: Sequence[Node]) -> Time:
-    """A ``Time`` that becomes the nodes' ``TimeSource._last_time_set`` and that the callbacks
-    update in place (one attribute store per message instead of a new ``Time``)."""
-    last = Time(nanoseconds=nodes[0]._time_source._last_time_set.nanoseconds,
-                clock_type=_ROS_TIME)
-    for n in nodes:
-        n._time_source._last_time_set = last
-    return last
-
-
-def _replace_subscription(nodes: Sequence[Node]) -> bool:
-    """Replace ``nodes[0]``'s ``/clock`` subscription by a raw one that drives every node's
-    clock; ``False`` (nothing changed) if ``nodes[0]`` does not use simulated time."""
-    node = nodes[0]
-    source = node._time_source
-    old = source._clock_sub
-    if old is None:
-        return False
-    qos = old.qos_profile
-    node.destroy_subscription(old)
-    callback = _clock_callback([n.get_clock() for n in nodes], _last_time(nodes))
-    source._clock_sub = node.create_subscription(
-        topics.msg_class(topics.CLOCK_TYPE), topics.CLOCK, callback, qos, raw=True)
-    return True
+def _simulated(nodes: Sequence[Node]) -> list[Node]:
+    """The nodes of ``nodes`` whose ``TimeSource`` subscribes ``/clock`` (hook on)."""
+    return [n for n in nodes if compat.clock_subscription(n) is not None]
 
 
 def use_raw_clock(node: Node) -> bool:
-    """Make ``node``'s ``TimeSource`` read ``/clock`` raw; ``False`` if the node does not use
-    simulated time (then nothing changes)."""
-    return _replace_subscription([node])
+    """Make ``node``'s ``TimeSource`` read ``/clock`` raw. Returns whether the node follows
+    simulated time (``False``: wall time, nothing changes); in the fallback the node keeps
+    rclpy's own subscription."""
+    if compat.raw_clock_subscription([node], topics.msg_class(topics.CLOCK_TYPE),
+                                     topics.CLOCK):
+        return True
+    return sim_time_active(node)
 
 
 def share_clock(nodes: Sequence[Node]) -> None:
     """Let every node of ``nodes`` (one process, one context) follow ``/clock`` through a
-    single raw subscription on ``nodes[0]``. Nodes without simulated time are left alone."""
-    sim = [n for n in nodes if n._time_source._clock_sub is not None]
-    if not sim:
-        return
-    for n in sim[1:]:
-        source = n._time_source
-        n.destroy_subscription(source._clock_sub)
-        source._clock_sub = None
-    _replace_subscription(sim)
+    single raw subscription on the first of them. Nodes without simulated time are left alone;
+    in the fallback every node keeps its own subscription."""
+    sim = _simulated(nodes)
+    if sim:
+        compat.raw_clock_subscription(sim, topics.msg_class(topics.CLOCK_TYPE), topics.CLOCK)
 
 
 class ClockSetter:
     """For the node that publishes ``/clock``: sets the node's own clock to each time it
     publishes, in place of a subscription to itself (which would add a delivery per event and
-    nothing else). Does nothing if the node does not use simulated time."""
+    nothing else). Does nothing if the node does not use simulated time. ``active``: the node
+    follows simulated time."""
 
-    __slots__ = ("_node", "_set", "_last", "active")
+    __slots__ = ("_driver", "active")
 
     def __init__(self, node: Node) -> None:
-        source = node._time_source
-        self.active = source._clock_sub is not None
-        if self.active:
-            node.destroy_subscription(source._clock_sub)
-            source._clock_sub = None
-        self._node = node
-        self._set = node.get_clock().handle.set_ros_time_override
-        self._last = _last_time([node])
+        self.active = sim_time_active(node)
+        self._driver = compat.ClockDriver(node) if self.active else None
 
     def drive(self, nodes: Sequence[Node]) -> None:
         """Make ``nodes`` (same process and context, following ``/clock``) share this node's
         ROS clock, set to each time published, and remove their ``/clock`` subscriptions:
         ``now()`` of every node is what their subscriptions would have set, with no delivery
-        and one clock update per event. Nodes without simulated time are left alone."""
-        sim = [n for n in nodes if n._time_source._clock_sub is not None]
-        if not sim or not self.active:
+        and one clock update per event. Nodes without simulated time are left alone (and, in
+        the fallback, every node: each keeps its own subscription)."""
+        if self._driver is None:
             return
-        clock = self._node.get_clock()
-        for n in sim:
-            source = n._time_source
-            n.destroy_subscription(source._clock_sub)
-            source._clock_sub = None
-            n._clock = clock
-        self._last = _last_time([self._node, *sim])
+        sim = _simulated(nodes)
+        if sim:
+            self._driver.drive(sim)
 
     def __call__(self, ns: int) -> None:
-        if self.active:
-            point = _TIME_POINT(ns, _ROS_TIME_INT)
-            self._set(point)
-            self._last._time_handle = point
+        if self._driver is not None:
+            self._driver.set_ns(ns)

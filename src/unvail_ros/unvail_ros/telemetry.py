@@ -19,20 +19,21 @@ def is_telemetry_event(event: int, period: int) -> bool:
     return period > 0 and event % period == 0
 
 
-def uav_pose(scenario: ScenarioConfig, run: int, t: float, sector: int) -> bytes:
-    """``/uav/pose``: above the centre of ``sector`` on the orbit, heading counter-clockwise."""
+def uav_pose(scenario: ScenarioConfig, run: int, t: float, sector: int, *, span: int) -> bytes:
+    """``/uav/pose``: above the centre of ``sector`` on the orbit, heading counter-clockwise.
+    ``span`` (here and below): ``unvail_model.clock.run_span(scenario)``."""
     x, y, z = orbit_position(sector, scenario.orbit_radius, scenario.orbit_altitude,
                              scenario.sector_count)
     yaw = sector_centre_angle(sector, scenario.sector_count) + math.pi / 2
-    return encode_pose_stamped(ros_time_ns(run, t), CELL_FRAME, x, y, z, yaw)
+    return encode_pose_stamped(ros_time_ns(run, t, span), CELL_FRAME, x, y, z, yaw)
 
 
-def uav_battery(run: int, t: float, battery: float, initial: float) -> bytes:
+def uav_battery(run: int, t: float, battery: float, initial: float, *, span: int) -> bytes:
     """``/uav/battery``: ``percentage`` = remaining / initial energy."""
-    return encode_battery_state(ros_time_ns(run, t), CELL_FRAME,
+    return encode_battery_state(ros_time_ns(run, t, span), CELL_FRAME,
                                 max(0.0, battery / initial) if initial > 0 else 0.0)
 
 
-def ue_pose(run: int, t: float, x: float, y: float) -> bytes:
+def ue_pose(run: int, t: float, x: float, y: float, *, span: int) -> bytes:
     """``/ue_<i>/pose``: the UE's position on the ground."""
-    return encode_point_stamped(ros_time_ns(run, t), CELL_FRAME, x, y, 0.0)
+    return encode_point_stamped(ros_time_ns(run, t, span), CELL_FRAME, x, y, 0.0)

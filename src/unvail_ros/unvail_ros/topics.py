@@ -27,6 +27,10 @@ __all__ = [
     "FRAME_METRICS",
     "UAV_POSE",
     "UAV_BATTERY",
+    "SCENE",
+    "DIAGNOSTICS",
+    "MARKER_ARRAY",
+    "DIAGNOSTIC_ARRAY",
     "poll_topic",
     "bsr_topic",
     "grant_topic",
@@ -56,6 +60,8 @@ CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POINT_STAMPED = "geometry_msgs/msg/PointStamped"
 BATTERY_STATE = "sensor_msgs/msg/BatteryState"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 #: The fixed frame of every position: origin at the damaged BS, x east, y north, z up (metres).
 CELL_FRAME = "cell"
@@ -66,6 +72,14 @@ RELAY = "/uav/relay"
 FRAME_METRICS = "/bs/frame_metrics"
 UAV_POSE = "/uav/pose"
 UAV_BATTERY = "/uav/battery"
+#: The live scene (markers in frame ``cell``) and the diagnostics, both published by the BS
+#: every ``telemetry_period`` events (``unvail_ros.scene``).
+SCENE = "/scene"
+DIAGNOSTICS = "/diagnostics"
+#: ``std_msgs/Empty``, never published: a recorder's writer here carries its DDS liveliness
+#: (``unvail_ros.qos.LIVELINESS_QOS``), which the BS watches (a recorder has no other writer).
+RECORDER_ALIVE = "/recorder/alive"
+EMPTY = "std_msgs/msg/Empty"
 
 
 def poll_topic(ue: int) -> str:
@@ -123,7 +137,17 @@ class Record:
         return ",".join(self.fields)
 
     def index(self, name: str) -> int:
+        """The position of field ``name`` in the record's values."""
         return self.fields.index(name)
+
+    def span(self, prefix: str, count: int) -> slice:
+        """The positions of the per-UE fields ``<prefix>_0 .. <prefix>_<count-1>``, which
+        follow each other (``ValueError`` if they do not)."""
+        first = self.fields.index(f"{prefix}_0")
+        if self.fields[first:first + count] != tuple(f"{prefix}_{i}" for i in range(count)):
+            raise ValueError(f"{self.topic}: the fields {prefix}_0 .. {prefix}_{count - 1} do "
+                             "not follow each other")
+        return slice(first, first + count)
 
 
 def protocol_topics(ue_count: int) -> list[Record]:
@@ -145,6 +169,8 @@ def all_topics(ue_count: int) -> dict[str, str]:
     out[UAV_POSE] = POSE_STAMPED
     out[UAV_BATTERY] = BATTERY_STATE
     out.update({ue_pose_topic(i): POINT_STAMPED for i in range(ue_count)})
+    out[SCENE] = MARKER_ARRAY
+    out[DIAGNOSTICS] = DIAGNOSTIC_ARRAY
     return out
 
 
@@ -153,7 +179,8 @@ def msg_class(msgtype: str) -> type:
     import importlib
 
     pkg, _, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    cls: type = getattr(importlib.import_module(f"{pkg}.msg"), name)
+    return cls
 
 
 def polls_every_ue(event: int, events_per_frame: int, telemetry_period: int) -> bool:
@@ -162,3 +189,29 @@ def polls_every_ue(event: int, events_per_frame: int, telemetry_period: int) -> 
     At other events it polls only the UEs whose announced ``next_arrival`` has passed."""
     return event % events_per_frame == 0 or (telemetry_period > 0 and
                                              event % telemetry_period == 0)
+
+
+# -- human demonstrations (issue 10): the teleop's commands and the UAV's decision record -------
+# Standard messages, so `ros2 topic pub` or Foxglove's Publish panel can drive them too.
+INT32 = "std_msgs/msg/Int32"
+BOOL = "std_msgs/msg/Bool"
+FLOAT64 = "std_msgs/msg/Float64"
+#: ``std_msgs/Int32``: the UE the UAV serves from its next decision on (policy ``human``).
+UAV_COMMAND = "/uav/command"
+#: ``std_msgs/Bool``: ``true`` hands the decisions to the expert (autopilot), ``false`` back.
+UAV_AUTOPILOT = "/uav/autopilot"
+#: Record: who made each decision of the ``human`` policy (see ``DECISION_FIELDS``).
+UAV_DECISION = "/uav/decision"
+#: ``std_msgs/Bool``: ``true`` holds the graph before its next event, ``false`` resumes.
+BS_PAUSE = "/bs/pause"
+#: ``std_msgs/Float64``: sets the BS's ``real_time_factor`` (0: as fast as possible).
+BS_REAL_TIME_FACTOR = "/bs/real_time_factor"
+#: ``decided_by``: 0 default (longest queue, before the first command), 1 human, 2 autopilot;
+#: ``commanded``: the UE last commanded (-1: none yet); ``autopilot``: 0/1.
+DECISION_FIELDS = (*INDEX, "ue", "decided_by", "commanded", "autopilot")
+
+
+def demonstration_topics() -> dict[str, str]:
+    """The topics of a human demonstration beyond ``all_topics``, with their types."""
+    return {UAV_COMMAND: INT32, UAV_AUTOPILOT: BOOL, UAV_DECISION: FLOAT64_MULTI_ARRAY,
+            BS_PAUSE: BOOL, BS_REAL_TIME_FACTOR: FLOAT64}

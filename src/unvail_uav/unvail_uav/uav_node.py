@@ -19,6 +19,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from unvail_model import rng as rngs
+from unvail_model.clock import run_span
 from unvail_model.errors import ConfigError
 from unvail_model.policy import Observation, Policy
 from unvail_model.uav import Action, UavModel
@@ -47,6 +48,7 @@ class UavNode(Node):
         declare(self, "telemetry_period", 10,
                 "publish pose and battery every this many events; 0: off")
         self.scenario = s = declare_scenario(self)
+        self._span = run_span(s)  # seconds of ROS time per run
         self.n = s.ue_count
         self.telemetry_period = int(get(self, "telemetry_period"))
         if self.telemetry_period < 0:
@@ -67,15 +69,16 @@ class UavNode(Node):
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
         n = self.n
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
-        self._unpack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).unpacker()
+        x2 = topics.Record(topics.X2, topics.x2_fields(n))
+        self._unpack_x2 = RecordCodec(x2).unpacker()
         self._unpack_uplink = RecordCodec(topics.Record(
-            topics.uplink_topic(0), topics.UPLINK_FIELDS)).unpacker(("has_packet",
-                                                                     "service_demand"))
+            topics.uplink_topic(0), topics.UPLINK_FIELDS)).unpacker(
+                ("run", "event", "has_packet", "service_demand"))
         self._pack_grant = RecordCodec(topics.Record(topics.grant_topic(0),
                                                      topics.GRANT_FIELDS)).packer()
         self._pack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)).packer()
-        self._queues = slice(5, 5 + n)
-        self._sectors = slice(5 + n, 5 + 2 * n)
+        self._queues = x2.span("queue_length", n)   # positions by name (topics.Record)
+        self._sectors = x2.span("sector", n)
         self.grant_pubs = [self.create_publisher(fma, topics.grant_topic(i), PROTOCOL_QOS)
                            for i in range(n)]
         self.relay_pub = self.create_publisher(fma, topics.RELAY, PROTOCOL_QOS)
@@ -92,6 +95,10 @@ class UavNode(Node):
             self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
                                      PROTOCOL_QOS, raw=True)
         use_raw_clock(self)
+        # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out
+        from .human_hook import HumanHook
+
+        self._human = HumanHook.attach(self, policy, n)
 
     def _start_run(self, run: int, sectors: tuple[int, ...]) -> None:
         s = self.scenario
@@ -100,6 +107,7 @@ class UavNode(Node):
         self.uav = UavModel(scenario=s, ue_sectors=sectors,
                             rng=rngs.stream(s.seed, run, rngs.BATTERY))
         self._initial_battery = self.uav.battery
+        self._pending = None
         self.policy.reset(s, sectors)
 
     def on_x2(self, data: bytes) -> None:
@@ -112,19 +120,26 @@ class UavNode(Node):
         active = uav.active_ue
         k, m = self.policy.decide(Observation(tuple(map(int, v[self._queues])), self.ue_sectors,
                                               uav.sector, active, int(event_f)))
+        if self._human is not None:
+            self._human.decided(run_f, frame_f, event_f, t, k)
         action = uav.act(k, m)
         self._pending = (run_f, frame_f, event_f, t, active, action)
         self._send_grant[k](self._pack_grant(run_f, frame_f, event_f, t, k, m, action.sector))
         period = self.telemetry_period
         if period and event_f % period == 0:
             run = int(run_f)
-            self._send_pose(uav_pose(self.scenario, run, t, action.sector))
-            self._send_battery(uav_battery(run, t, uav.battery, self._initial_battery))
+            self._send_pose(uav_pose(self.scenario, run, t, action.sector,
+                                     span=self._span))
+            self._send_battery(uav_battery(run, t, uav.battery, self._initial_battery,
+                                           span=self._span))
 
     def on_uplink(self, data: bytes) -> None:
-        has_packet, demand = self._unpack_uplink(data)
+        run_u, event_u, has_packet, demand = self._unpack_uplink(data)
         pending, uav = self._pending, self.uav
-        assert pending is not None and uav is not None
+        if pending is None or pending[2] != event_u or pending[0] != run_u or uav is None:
+            # Not the answer to the pending grant: a late uplink of a UE that was stopped,
+            # or history of a restarted one, while the BS holds the graph (docs/faults.md).
+            return
         run_f, frame_f, event_f, t, active, a = pending
         self._pending = None
         if has_packet > 0.5:

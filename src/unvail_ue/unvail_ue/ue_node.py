@@ -19,6 +19,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from unvail_model import rng as rngs
+from unvail_model.clock import run_span
 from unvail_model.errors import ConfigError
 from unvail_model.ue import UeMobility, UeModel
 from unvail_ros import topics
@@ -44,6 +45,7 @@ class UeNode(Node):
                 "this UE's arrival rate, packets/s; 0 takes arrival_rates[ue_id]")
         declare(self, "sector", -1, "this UE's sector; -1 takes ue_sectors[ue_id]")
         self.scenario = declare_scenario(self)
+        self._span = run_span(self.scenario)  # seconds of ROS time per run
         self.ue_id = int(get(self, "ue_id"))
         n = self.scenario.ue_count
         if not 0 <= self.ue_id < n:
@@ -120,11 +122,15 @@ class UeNode(Node):
         if report_pose:
             assert self.mobility is not None
             x, y = self.mobility.advance_to(t)
-            self._send_pose(ue_pose(int(run_f), t, x, y))
+            self._send_pose(ue_pose(int(run_f), t, x, y, span=self._span))
 
     def on_grant(self, data: bytes) -> None:
         run_f, frame_f, event_f, t = self._unpack_grant(data)
-        assert self.model is not None
+        if self.model is None:
+            # A grant before any poll: history a restarted UE gets from the UAV's
+            # transient-local writer (the BS re-runs the run from its first event; see
+            # docs/faults.md). Nothing to serve.
+            return
         demand = self.model.serve()
         if demand is None:
             self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 0.0, 0.0))

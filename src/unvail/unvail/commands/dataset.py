@@ -8,7 +8,8 @@ from pathlib import Path
 
 from unvail_model.config import scenario_from_file
 
-from ..dataset import LABELS, convert_bags
+from ..data.convert import convert_bags
+from ..data.labels import LABELS
 
 __all__ = ["add_arguments", "run"]
 
@@ -45,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
             if lost:
                 print(f"note: {s['path']}: {lost} record(s) without their pair were skipped "
                       "(an interrupted run?)")
+        dem = samples.provenance.get("demonstrator")
+        if dem:  # a human demonstration (unvail demonstrate): who decided the events
+            print("demonstrator: " + ", ".join(f"{v} {k}" for k, v in dem["counts"].items())
+                  + " events (provenance 'demonstrator')")
         lab = samples.provenance.get("label", {})
         if lab.get("source") == "expert":
             print(f"labels: the expert's decisions; {lab['relabelled']} of {lab['samples']} "

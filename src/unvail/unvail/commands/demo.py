@@ -3,9 +3,9 @@
 Expert runs recorded as bags through the ROS graph -> data set -> training (``full``
 features, the paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on 50
 fresh runs' first frame, recorded as bags with the direct engine, labelled by the expert,
-retrained; docs/dagger.md) -> closed-loop evaluation in the graph -> figures and report. Sizes:
-``unvail.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames, closed loop over 2 runs
-of 10 frames per scenario).
+retrained; docs/dagger.md) -> closed-loop evaluation in the graph -> figures and report.
+Sizes: ``unvail.experiments.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames,
+closed loop over 2 runs of 10 frames per scenario).
 
 Without ``--out`` it writes into a fresh ``runs/demo/<YYYYmmdd-HHMMSS>/`` (``runs/demo/latest``
 points at it), so it never overwrites anything; with ``--out`` the folder must be empty unless
@@ -15,16 +15,24 @@ points at it), so it never overwrites anything; with ``--out`` the folder must b
 from __future__ import annotations
 
 import argparse
-import math
 import shlex
 import sys
 from pathlib import Path
 from typing import Any
 
-from ..pipeline import DEMO, PipelineConfig, prepare_out_dir, relative_to_cwd, run_pipeline
-from ..runner import ENGINES
-from ..tables import format_table
-from .emulate import default_config
+from unvail_policy.dagger import DaggerConfig
+
+from ..experiments.pipeline import (
+    DEMO,
+    PipelineConfig,
+    prepare_out_dir,
+    relative_to_cwd,
+    run_pipeline,
+)
+from ..experiments.runner import ENGINES
+from ..experiments.scenarios import default_config
+from ..report.tables import format_table, pct, rel
+from .dagger_options import add_dagger_arguments
 
 __all__ = ["add_arguments", "run", "add_pipeline_arguments", "run_with", "print_headline"]
 
@@ -59,20 +67,10 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
     p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
     p.add_argument("--no-new-rates", action="store_true",
                    help="evaluate the configured scenario only")
-    p.add_argument("--dagger", type=int, default=None, metavar="N",
-                   help=f"DAgger rounds after behavioural cloning (default "
-                        f"{base.dagger_iterations}; 0: behavioural cloning only)")
-    p.add_argument("--dagger-runs", type=int, default=None, metavar="R",
-                   help=f"learner runs per DAgger round (default {base.dagger_runs})")
-    p.add_argument("--dagger-frames", type=int, default=None, metavar="F",
-                   help="frames per DAgger run (default "
-                        + (str(base.dagger_frames) if base.dagger_frames else "--frames")
-                        + ")")
-    p.add_argument("--dagger-epochs", type=int, default=None, metavar="E",
-                   help=f"epochs per DAgger retraining (default {base.dagger_epochs})")
-    p.add_argument("--dagger-augment", type=int, default=None, metavar="K",
-                   help=f"perturbed, expert-labelled copies of each state a DAgger learner "
-                        f"visited (default {base.dagger_augment})")
+    add_dagger_arguments(p, DaggerConfig(
+        rounds=base.dagger_rounds, runs=base.dagger_runs, frames=base.dagger_frames,
+        epochs=base.dagger_epochs, learning_rate=base.dagger_lr, augment=base.dagger_augment),
+        frames_default=None if base.dagger_frames else "--frames", scratch=False)
     p.add_argument("--dagger-features", choices=("full", "paper"), nargs="+", default=None,
                    help=f"learners DAgger improves (default {' '.join(base.dagger_features)})")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -80,14 +78,6 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_pipeline_arguments(p, DEMO)
-
-
-def _pct(v: Any) -> str:
-    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.2f} %"
-
-
-def _rel(v: Any) -> str:
-    return "n/a" if v is None else f"{100 * v:+.2f} %"
 
 
 def print_headline(result: Any) -> None:
@@ -101,7 +91,7 @@ def print_headline(result: Any) -> None:
             print_dagger(dagger)
         print()
         print(format_table(("set", "accuracy", "loss", "samples"),
-                           [[k, _pct(t["accuracy"]), f"{t['loss']:.4f}", t["samples"] or ""]
+                           [[k, pct(t["accuracy"]), f"{t['loss']:.4f}", t["samples"] or ""]
                             for k, t in ev.training.items()],
                            title=f"learner '{features}': accuracy (paper: test 97.52 %, "
                                  "validation 98.47 %, training 98.71 %)"))
@@ -109,14 +99,14 @@ def print_headline(result: Any) -> None:
         for s in ev.scenarios:
             c = s.comparison()
             rows.append([s.label, f"{c['edt']['expert']:.1f}", f"{c['edt']['learner']:.1f}",
-                         _rel(c["edt"]["relative_difference"]),
+                         rel(c["edt"]["relative_difference"]),
                          f"{c['dropped']['expert']:.1f}", f"{c['dropped']['learner']:.1f}",
-                         _rel(c["dropped"]["relative_difference"]),
+                         rel(c["dropped"]["relative_difference"]),
                          f"{c['energy']['expert']:.1f}", f"{c['energy']['learner']:.1f}",
                          f"{c['longest_session_run']['expert']}/"
                          f"{c['longest_session_run']['learner']}",
-                         _pct(s.learner.agreement_rate),
-                         _pct((s.accuracy or {}).get("accuracy"))])
+                         pct(s.learner.agreement_rate),
+                         pct((s.accuracy or {}).get("accuracy"))])
         print()
         print(format_table(
             ("scenario", "EDT exp", "EDT bc", "rel", "drops exp", "drops bc", "rel",
@@ -136,7 +126,8 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
                        features=tuple(args.features) if args.features else None,
                        eval_runs=args.eval_runs, eval_frames=args.eval_frames, seed=args.seed,
                        new_rates=False if args.no_new_rates else None,
-                       dagger_iterations=args.dagger, dagger_runs=args.dagger_runs,
+                       dagger_rounds=args.dagger, dagger_runs=args.dagger_runs,
+                       dagger_lr=args.dagger_lr,
                        dagger_frames=args.dagger_frames, dagger_epochs=args.dagger_epochs,
                        dagger_augment=args.dagger_augment,
                        dagger_features=(tuple(args.dagger_features) if args.dagger_features

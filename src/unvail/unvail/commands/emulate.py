@@ -5,26 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from unvail_model.config import scenario_from_file
+from unvail_model.config import parse_parameter_arguments, scenario_from_file
 
-from ..runner import ENGINES, run_scenario
-from ..tables import format_table
+from ..experiments.runner import ENGINES, run_scenario
+from ..experiments.scenarios import default_config
+from ..report.tables import format_table
 
-__all__ = ["add_arguments", "run", "DEFAULT_CONFIG", "print_frames"]
-
-DEFAULT_CONFIG = Path(__file__).resolve().parents[4] / "config" / "paper.yaml"
-
-
-def default_config() -> Path:
-    """config/paper.yaml of the checkout, or the copy installed in share/unvail/config."""
-    if DEFAULT_CONFIG.exists():
-        return DEFAULT_CONFIG
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        return Path(get_package_share_directory("unvail")) / "config" / "paper.yaml"
-    except Exception:
-        return DEFAULT_CONFIG
+__all__ = ["add_arguments", "run", "print_frames"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,6 +32,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--telemetry-period", type=int, default=10,
                    help="publish positions and battery every N events (0: off)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    p.add_argument("-p", "--param", dest="params", action="append", default=[],
+                   metavar="NAME:=VALUE",
+                   help="set a scenario parameter, as ROS's -p does (repeatable; the value in "
+                        "YAML, e.g. -p arrival_rates:=[3.0,5.0,10.0,8.0,7.0]); an unknown "
+                        "name is an error")
 
 
 def print_frames(result: object, limit: int = 12) -> None:
@@ -59,7 +51,8 @@ def print_frames(result: object, limit: int = 12) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = args.config or default_config()
-    scenario = scenario_from_file(config)
+    overrides = parse_parameter_arguments(getattr(args, "params", []) or [])
+    scenario = scenario_from_file(config, **overrides)
     result = run_scenario(scenario, engine=args.engine, runs=args.runs, frames=args.frames,
                           seed=args.seed, first_run=args.first_run, out_dir=args.out,
                           policy=args.policy, model_path=args.model, progress=not args.quiet,

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
 from unvail_model.errors import UnvailError
 
-from ..evaluate import (
+from ..experiments.evaluate import (
     DEFAULT_FIRST_RUN,
     Evaluation,
     evaluate_model,
@@ -25,9 +24,9 @@ from ..evaluate import (
     scenario_files,
     write_evaluation,
 )
-from ..runner import ENGINES
-from ..tables import format_table
-from .emulate import default_config
+from ..experiments.runner import ENGINES
+from ..experiments.scenarios import default_config
+from ..report.tables import format_table, pct, rel
 
 __all__ = ["add_arguments", "run", "print_evaluation"]
 
@@ -57,6 +56,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                             "new_rates_2.yaml next to --config)")
     rates.add_argument("--no-new-rates", action="store_true",
                        help="evaluate the configured scenario only")
+    p.add_argument("--demonstration", type=Path, default=None, metavar="DIR",
+                   help="the --out folder of 'unvail demonstrate': put the person's frames, "
+                        "the --model learner and the expert side by side on its run and seed "
+                        "(the scenario options are then the demonstration's)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--force", action="store_true",
                    help="write into --out even if it holds an earlier evaluation")
@@ -64,19 +67,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _pct(v: Any) -> str:
-    return "" if v is None else f"{100 * v:.2f} %"
-
-
-def _rel(v: Any) -> str:
-    return "n/a" if v is None else f"{100 * v:+.2f} %"
-
-
 def print_evaluation(ev: Evaluation) -> None:
     """The accuracy table, then per scenario the expert-vs-learner means."""
     if ev.training:
         print(format_table(("set", "accuracy", "loss", "samples", "source"),
-                           [[k, _pct(t["accuracy"]), f"{t['loss']:.4f}", t["samples"] or "",
+                           [[k, pct(t["accuracy"]), f"{t['loss']:.4f}", t["samples"] or "",
                              t["source"]] for k, t in ev.training.items()],
                            title="accuracy and loss (cross-entropy)"))
         print()
@@ -85,13 +80,13 @@ def print_evaluation(ev: Evaluation) -> None:
         c = s.comparison()
         acc = s.accuracy or {}
         rows.append([s.label, f"{c['edt']['expert']:.1f}", f"{c['edt']['learner']:.1f}",
-                     _rel(c["edt"]["relative_difference"]),
+                     rel(c["edt"]["relative_difference"]),
                      f"{c['dropped']['expert']:.1f}", f"{c['dropped']['learner']:.1f}",
-                     _rel(c["dropped"]["relative_difference"]),
+                     rel(c["dropped"]["relative_difference"]),
                      f"{c['energy']['expert']:.1f}", f"{c['energy']['learner']:.1f}",
                      f"{c['longest_session_run']['expert']}/"
                      f"{c['longest_session_run']['learner']}",
-                     _pct(s.learner.agreement_rate), _pct(acc.get("accuracy"))])
+                     pct(s.learner.agreement_rate), pct(acc.get("accuracy"))])
     print(format_table(
         ("scenario", "EDT exp", "EDT bc", "rel", "drops exp", "drops bc", "rel",
          "energy exp", "energy bc", "session e/bc", "agreement", "accuracy"), rows,
@@ -99,6 +94,10 @@ def print_evaluation(ev: Evaluation) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.demonstration is not None:  # issue 10: the person, their learner, the expert
+        from .demonstrate import evaluate_and_report
+
+        return evaluate_and_report(args)
     config = args.config or default_config()
     new_rates: bool | list[Path] = (False if args.no_new_rates else
                                     (args.new_rates if args.new_rates else True))
@@ -116,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     print()
     print_evaluation(ev)
     if not args.no_report:
-        from ..report import write_report
+        from ..report.report import write_report
 
         report = write_report(out)
         print(f"\nwrote {out / 'metrics.json'}, CSVs, figures and {report}")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..pipeline import REPRODUCE
+from ..experiments.pipeline import REPRODUCE
 from .demo import add_pipeline_arguments, run_with
 
 __all__ = ["add_arguments", "run"]

@@ -11,16 +11,18 @@ The paper's numbers (SPEC.md, "The paper's reported results") stand beside ours.
 from __future__ import annotations
 
 import csv
+import io
 import json
-import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from unvail_model.errors import UnvailError
+from unvail_model.output import write_atomic
+from unvail_policy.dagger import round_of
 
-from .tables import run_ranges
+from .tables import csv_text, fixed, markdown_table, number, pct, rel, run_ranges
 
 __all__ = [
     "PAPER_RESULTS",
@@ -61,7 +63,7 @@ class ReportError(UnvailError):
 def _read_metrics(eval_dir: Path) -> dict[str, Any]:
     path = eval_dir / "metrics.json"
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
         raise ReportError(f"{path} does not exist; run 'unvail evaluate --out {eval_dir}' "
                           "first") from err
@@ -81,22 +83,8 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         raise ReportError(f"{path} does not exist; rerun the evaluation") from err
 
 
-def _num(v: Any) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
 def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(header)
-        for row in rows:
-            w.writerow(["" if v is None else (repr(v) if isinstance(v, float) else v)
-                        for v in row])
-    tmp.replace(path)
+    write_atomic(path, csv_text(header, rows))
     return path
 
 
@@ -115,9 +103,9 @@ def _integer_x(ax: Any) -> None:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, format="png")
-    tmp.replace(path)
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    write_atomic(path, png.getvalue())
     return path
 
 
@@ -131,8 +119,8 @@ def _training_figure(out: Path, history: list[dict[str, Any]]) -> list[Path]:
     epochs = [int(h["epoch"]) for h in history]
     fig, ax = _figure(1, 2, (10, 3.8))
     a, b = ax[0]
-    a.plot(epochs, [_num(h["loss"]) for h in history], marker=".", label="training")
-    a.plot(epochs, [_num(h["val_loss"]) for h in history], marker=".", label="validation")
+    a.plot(epochs, [number(h["loss"]) for h in history], marker=".", label="training")
+    a.plot(epochs, [number(h["val_loss"]) for h in history], marker=".", label="validation")
     a.axhline(PAPER_RESULTS["train"]["loss"], color="gray", ls="--", lw=1,
               label="paper, training (final)")
     a.set(xlabel="epoch", ylabel="cross-entropy loss", title="loss", yscale="log")
@@ -140,8 +128,8 @@ def _training_figure(out: Path, history: list[dict[str, Any]]) -> list[Path]:
     _integer_x(b)
     a.grid(alpha=0.3)
     a.legend()
-    b.plot(epochs, [100 * _num(h["accuracy"]) for h in history], marker=".", label="training")
-    b.plot(epochs, [100 * _num(h["val_accuracy"]) for h in history], marker=".",
+    b.plot(epochs, [100 * number(h["accuracy"]) for h in history], marker=".", label="training")
+    b.plot(epochs, [100 * number(h["val_accuracy"]) for h in history], marker=".",
            label="validation")
     b.axhline(100 * PAPER_RESULTS["validation"]["accuracy"], color="gray", ls="--", lw=1,
               label="paper, validation (final)")
@@ -179,7 +167,7 @@ def _confusion_figure(out: Path, matrix: list[list[int]] | None, source: str | N
 def _per_frame_means(rows: list[dict[str, str]], column: str) -> tuple[list[int], list[float]]:
     sums: dict[int, list[float]] = {}
     for r in rows:
-        sums.setdefault(int(r["frame"]), []).append(_num(r[column]))
+        sums.setdefault(int(r["frame"]), []).append(number(r[column]))
     frames = sorted(sums)
     return frames, [sum(sums[f]) / len(sums[f]) for f in frames]
 
@@ -223,10 +211,10 @@ def _new_rates_figure(out: Path, scenarios: dict[str, Any]) -> list[Path]:
     fig, ax = _figure(1, 5, (17, 3.9))
     x = list(range(len(labels)))
     w = 0.38
-    rows = []
+    rows: list[tuple[str, str, float, float | None, Any]] = []
     for a, (metric, title) in zip(ax[0][:4], panels, strict=True):
-        e = [_num(scenarios[s]["comparison"][metric]["expert"]) for s in labels]
-        lr = [_num(scenarios[s]["comparison"][metric]["learner"]) for s in labels]
+        e = [number(scenarios[s]["comparison"][metric]["expert"]) for s in labels]
+        lr = [number(scenarios[s]["comparison"][metric]["learner"]) for s in labels]
         a.bar([i - w / 2 for i in x], e, w, **_EXPERT_STYLE)
         a.bar([i + w / 2 for i in x], lr, w, **_LEARNER_STYLE)
         a.set(xticks=x, title=title)
@@ -237,8 +225,8 @@ def _new_rates_figure(out: Path, scenarios: dict[str, Any]) -> list[Path]:
                          scenarios[s]["comparison"][metric]["relative_difference"]))
     ax[0][0].legend(fontsize=8)
     a = ax[0][4]
-    acc = [100 * _num((scenarios[s].get("accuracy") or {}).get("accuracy")) for s in labels]
-    agr = [100 * _num(scenarios[s].get("agreement")) for s in labels]
+    acc = [100 * number((scenarios[s].get("accuracy") or {}).get("accuracy")) for s in labels]
+    agr = [100 * number(scenarios[s].get("agreement")) for s in labels]
     a.bar([i - w / 2 for i in x], acc, w, color="#2ca02c", label="offline accuracy")
     a.bar([i + w / 2 for i in x], agr, w, color="#9467bd", label="closed-loop agreement")
     a.axhline(100 * PAPER_RESULTS["changed_rates"]["accuracy"], color="gray", ls="--", lw=1,
@@ -274,27 +262,6 @@ def render_figures(eval_dir: str | Path) -> list[Path]:
 
 
 # -- markdown ---------------------------------------------------------------------------------
-def _pct(v: Any, digits: int = 2) -> str:
-    x = _num(v)
-    return "–" if math.isnan(x) else f"{100 * x:.{digits}f} %"
-
-
-def _f(v: Any, digits: int = 4) -> str:
-    x = _num(v)
-    return "–" if math.isnan(x) else f"{x:.{digits}f}"
-
-
-def _rel(v: Any) -> str:
-    x = _num(v)
-    return "n/a" if math.isnan(x) else f"{100 * x:+.2f} %"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def _img(prefix: str, name: str, alt: str, eval_dir: Path) -> str:
     return f"![{alt}]({prefix}{name})" if (eval_dir / name).exists() else ""
 
@@ -317,8 +284,8 @@ def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
            "evaluation runs; direct engine, recorded as bags), labelled every state it "
            "visited with the expert's decision (`unvail dataset --label expert`)"
            + (f", added {cfg['augment']} perturbed cop{'y' if cfg['augment'] == 1 else 'ies'}"
-              " of each, labelled by the expert too (`unvail.dataset.perturbed_states`: queue "
-              "lengths moved by a few packets, the active UE kept or redrawn)"
+              " of each, labelled by the expert too (`unvail_policy.dagger.perturbed_states`: "
+              "queue lengths moved by a few packets, the active UE kept or redrawn)"
               if cfg.get("augment") else "")
            + ", added them to all earlier data and retrained "
            + (f"({cfg.get('epochs')} epochs, warm-started from the previous weights"
@@ -333,17 +300,17 @@ def dagger_section(summary: dict[str, Any] | None, h: str) -> list[str]:
     bc = summary.get("behavioural_cloning") or {}
     demo = sum(int((bc.get(k) or {}).get("samples") or 0) for k in ("train", "validation"))
     rows = [[0, "–", "–", "–", "–", demo or "–",
-             _pct((bc.get("test") or {}).get("accuracy")), "behavioural cloning"]]
+             pct((bc.get("test") or {}).get("accuracy")), "behavioural cloning"]]
     for r in rounds:
         test = (r.get("metrics") or {}).get("test") or {}
         visited = r.get("states_visited") or r["samples_added"]
         copies = r["samples_added"] - visited
-        rows.append([r["iteration"], run_ranges(r.get("runs") or []) or "–",
-                     visited, copies, _pct(r.get("agreement")),
-                     r.get("total_samples") or "–", _pct(test.get("accuracy")),
+        rows.append([round_of(r), run_ranges(r.get("runs") or []) or "–",
+                     visited, copies, pct(r.get("agreement")),
+                     r.get("total_samples") or "–", pct(test.get("accuracy")),
                      f"{r['relabelled']} relabelled" + ("" if r.get("total_samples")
                                                         else "; final learner, not trained")])
-    out += [_table(("round", "runs", "states visited", "perturbed copies",
+    out += [markdown_table(("round", "runs", "states visited", "perturbed copies",
                     "closed-loop agreement", "trained on", "test accuracy", "note"), rows), ""]
     return out
 
@@ -377,14 +344,14 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
     for name in ("train", "validation", "test"):
         t = training.get(name) or {}
         p = PAPER_RESULTS[name]
-        rows.append([name, _pct(t.get("accuracy")), _f(t.get("loss")),
-                     t.get("samples", "–") or "–", _pct(p["accuracy"]), _f(p["loss"])])
-    parts += [_table(("set", "accuracy", "loss", "samples", "paper accuracy", "paper loss"),
-                     rows), ""]
+        rows.append([name, pct(t.get("accuracy")), fixed(t.get("loss")),
+                     t.get("samples", "–") or "–", pct(p["accuracy"]), fixed(p["loss"])])
+    parts += [markdown_table(("set", "accuracy", "loss", "samples", "paper accuracy",
+                              "paper loss"), rows), ""]
     test_acc = (training.get("test") or {}).get("accuracy")
     target = TARGETS["test_accuracy"].get(features)
     if target is not None and test_acc is not None:
-        parts.append(f"Target test accuracy for `{features}` features: {_pct(target)} — "
+        parts.append(f"Target test accuracy for `{features}` features: {pct(target)} — "
                      f"reached: {_ok(test_acc >= target)}.")
     if not training.get("test"):
         parts.append("No test set was given: the test accuracy needs runs never trained on.")
@@ -392,7 +359,7 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
     info = settings.get("training") or {}
     if info.get("seconds") is not None:
         samples = (training.get("train") or {}).get("samples")
-        parts.append(f"Training took {_num(info['seconds']):.1f} s on the CPU"
+        parts.append(f"Training took {number(info['seconds']):.1f} s on the CPU"
                      + (f" for {samples} training samples" if samples else "")
                      + f" ({info.get('steps', '?')} steps); the paper: under 30 min on a GPU "
                      "for 28 h of expert data.")
@@ -423,9 +390,9 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
             if metric == "longest_session_run" and i == 0:
                 ls = PAPER_RESULTS["longest_session"]
                 paper = f"{ls['expert']} / {ls['learner']}"
-            rows.append([name, _f(v["expert"], 2), _f(v["learner"], 2), _f(v["difference"], 2),
-                         _rel(v["relative_difference"]), paper])
-        parts += [_table(("metric", "expert", "learner", "difference", "relative",
+            rows.append([name, fixed(v["expert"], 2), fixed(v["learner"], 2),
+                         fixed(v["difference"], 2), rel(v["relative_difference"]), paper])
+        parts += [markdown_table(("metric", "expert", "learner", "difference", "relative",
                           "paper (expert / BC)"), rows), ""]
         if i == 0:
             parts += ["The mean EDT per frame is dominated by the first frames: with few or "
@@ -434,12 +401,12 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
         acc = s.get("accuracy") or {}
         agreement = s.get("agreement")
         parts.append(f"Closed-loop agreement (the learner's UE equals the expert's on the "
-                     f"states the learner visits): {_pct(agreement)}. Offline accuracy on the "
-                     f"expert's states of these runs: {_pct(acc.get('accuracy'))} (loss "
-                     f"{_f(acc.get('loss'))}, {acc.get('samples', '–')} samples).")
+                     f"states the learner visits): {pct(agreement)}. Offline accuracy on the "
+                     f"expert's states of these runs: {pct(acc.get('accuracy'))} (loss "
+                     f"{fixed(acc.get('loss'))}, {acc.get('samples', '–')} samples).")
         if i == 0:
             lim = TARGETS["closed_loop_relative"]
-            ok = [abs(_num(c[k]["relative_difference"])) <= lim for k in ("edt", "dropped")
+            ok = [abs(number(c[k]["relative_difference"])) <= lim for k in ("edt", "dropped")
                   if c[k]["relative_difference"] is not None]
             parts.append(f"Target: EDT and drops per frame within {100 * lim:.0f} % of the "
                          f"expert's — reached: {_ok(all(ok) if ok else None)}.")
@@ -453,13 +420,13 @@ def report_sections(eval_dir: str | Path, *, prefix: str = "", level: int = 2,
         for label, s in scenarios.items():
             c, acc = s["comparison"], s.get("accuracy") or {}
             rows.append([label, ", ".join(f"{r:g}" for r in s["arrival_rates"]),
-                         _pct(acc.get("accuracy")), _f(acc.get("loss")),
-                         _pct(s.get("agreement")), _rel(c["edt"]["relative_difference"]),
-                         _rel(c["dropped"]["relative_difference"]),
-                         _rel(c["energy"]["relative_difference"])])
-        parts += [_table(("scenario", "λ", "accuracy", "loss", "closed-loop agreement",
+                         pct(acc.get("accuracy")), fixed(acc.get("loss")),
+                         pct(s.get("agreement")), rel(c["edt"]["relative_difference"]),
+                         rel(c["dropped"]["relative_difference"]),
+                         rel(c["energy"]["relative_difference"])])
+        parts += [markdown_table(("scenario", "λ", "accuracy", "loss", "closed-loop agreement",
                           "EDT rel.", "drops rel.", "energy rel."), rows), ""]
-        parts.append(f"The paper reports {_pct(pr['accuracy'])} accuracy (loss {pr['loss']}) "
+        parts.append(f"The paper reports {pct(pr['accuracy'])} accuracy (loss {pr['loss']}) "
                      "on slightly changed arrival rates, without saying which set; the first "
                      "set above changes one rate (3 → 6), the second all of them. \"rel.\" is "
                      "the learner's mean per frame relative to the expert's.")
@@ -479,7 +446,7 @@ def write_report(eval_dir: str | Path) -> Path:
     render_figures(d)
     text = "# UnVAIL-ROS evaluation report\n\n" + report_sections(d, level=2)
     path = d / "report.md"
-    path.write_text(text, encoding="utf-8")
+    write_atomic(path, text)
     return path
 
 
@@ -496,5 +463,5 @@ def write_pipeline_report(out_dir: str | Path, eval_dirs: Sequence[Path], header
         rel = os.path.relpath(d, out).replace(os.sep, "/")
         parts.append(report_sections(d, prefix=f"{rel}/", level=2))
     path = out / "report.md"
-    path.write_text("\n".join(parts), encoding="utf-8")
+    write_atomic(path, "\n".join(parts))
     return path

@@ -25,7 +25,6 @@ And, from the checkpoint: the accuracy / loss table of the training, validation 
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -39,9 +38,10 @@ from unvail_model.config import ScenarioConfig, scenario_from_file
 from unvail_model.errors import UnvailError
 from unvail_model.expert import expert_ue
 from unvail_model.metrics import FrameMetrics
-from unvail_model.output import write_json_atomic
+from unvail_model.output import write_atomic, write_json_atomic
 from unvail_model.policy import ExpertPolicy, Observation, Policy
 
+from ..report.tables import csv_text
 from .runner import ENGINES, EmulationResult, run_scenario
 
 __all__ = [
@@ -386,7 +386,10 @@ def _training_info(model_dir: Path | None) -> dict[str, Any]:
         saved = json.loads((Path(model_dir) / "metrics.json").read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return {}
-    return {k: saved[k] for k in ("seconds", "steps", "engine", "dagger") if k in saved}
+    if "engine" in saved:   # checkpoints written before the key was renamed
+        saved.setdefault("training_engine", saved.pop("engine"))
+    return {k: saved[k] for k in ("seconds", "steps", "training_engine", "dagger")
+            if k in saved}
 
 
 def _offline_accuracy(model: Any, scenario: ScenarioConfig, first_run: int) -> dict[str, Any]:
@@ -433,7 +436,7 @@ def evaluate_model(model_dir: Path | None, scenarios: Sequence[ScenarioConfig], 
         for sc in scenarios[1:]:
             model.check_fits(sc, source=f"checkpoint {model_dir}")
     if learner is None:
-        if model_dir is None:
+        if model is None:  # no model_dir
             raise EvaluationError("evaluate_model needs a checkpoint directory or a learner")
         from unvail_policy import BcPolicy
 
@@ -473,21 +476,8 @@ def evaluate_model(model_dir: Path | None, scenarios: Sequence[ScenarioConfig], 
 
 
 # -- files ------------------------------------------------------------------------------------
-def _fmt(v: Any) -> Any:
-    if isinstance(v, float):
-        return repr(v)
-    return "" if v is None else v
-
-
 def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(header)
-        for row in rows:
-            w.writerow([_fmt(v) for v in row])
-    tmp.replace(path)
+    write_atomic(path, csv_text(header, rows))
     return path
 
 

@@ -20,11 +20,12 @@ all learners (same seeds, same result).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import platform
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -43,13 +44,11 @@ from .evaluate import (
     scenario_files,
     write_evaluation,
 )
-from .runner import ENGINES, run_scenario
-from .tables import run_stretches
+from .runner import ENGINES
 
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
-           "DAGGER_DEFAULTS",
-           "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline", "relative_to_cwd",
-           "BagCollector", "DAGGER_FIRST_RUN", "dagger_learner_runs"]
+           "DAGGER_DEFAULTS", "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline",
+           "relative_to_cwd"]
 
 #: What ``run_pipeline`` writes at the top of ``out`` (``--force`` removes exactly these).
 OUTPUTS = ("data", "report.md", "pipeline.json")
@@ -80,8 +79,8 @@ class PipelineConfig:
     eval_first_run: int = DEFAULT_FIRST_RUN
     new_rates: bool = True            # evaluate the new-rates scenarios too
     telemetry_period: int = 10        # positions / battery in the bags every N events
-    dagger_iterations: int = 0        # DAgger rounds after the behavioural cloning
-    dagger_runs: int = 2              # learner runs per round (fresh runs, see DAGGER_FIRST_RUN)
+    dagger_rounds: int = 0        # DAgger rounds after the behavioural cloning
+    dagger_runs: int = 2              # learner runs per round (unvail_policy.dagger.plan_dagger)
     dagger_frames: int = 0            # frames per DAgger run (0: ``frames``)
     dagger_epochs: int = 5            # epochs of each warm-started retraining
     dagger_lr: float | None = None    # their learning rate (None: the recipe's)
@@ -96,7 +95,7 @@ class PipelineConfig:
             if not isinstance(v, int) or v < 1:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
                                     "integer >= 1")
-        for name in ("dagger_iterations", "dagger_frames", "dagger_augment"):
+        for name in ("dagger_rounds", "dagger_frames", "dagger_augment"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
@@ -125,25 +124,25 @@ class PipelineConfig:
     def dagger(self, features: str = "full") -> Any:
         """The ``unvail_policy.dagger.DaggerConfig`` of these options for the learner of
         ``features`` (None: no DAgger for it)."""
-        if not self.dagger_iterations or features not in self.dagger_features:
+        if not self.dagger_rounds or features not in self.dagger_features:
             return None
         from unvail_policy.dagger import DaggerConfig
 
-        return DaggerConfig(iterations=self.dagger_iterations, runs=self.dagger_runs,
+        return DaggerConfig(rounds=self.dagger_rounds, runs=self.dagger_runs,
                             frames=self.dagger_frames or self.frames,
                             epochs=self.dagger_epochs, learning_rate=self.dagger_lr,
                             augment=self.dagger_augment)
 
     def describe(self) -> str:
         """One sentence: the sizes, next to the paper's."""
-        dagger = (f"; then, for {', '.join(self.dagger_features)}, {self.dagger_iterations} "
+        dagger = (f"; then, for {', '.join(self.dagger_features)}, {self.dagger_rounds} "
                   f"DAgger round(s) of {self.dagger_runs} learner run(s) x "
                   f"{self.dagger_frames or self.frames} frames"
                   + (f" (+ {self.dagger_augment} perturbed cop"
                      + ("y" if self.dagger_augment == 1 else "ies") + " per state)"
                      if self.dagger_augment else "")
                   + f", {self.dagger_epochs} epochs each"
-                  if self.dagger_iterations and self.dagger_features else "")
+                  if self.dagger_rounds and self.dagger_features else "")
         return (f"{self.note}: {self.train_runs} expert training run(s) and {self.test_runs} "
                 f"test run(s) of {self.frames} frames (the paper: 10 runs of 50 frames x 1000 "
                 f"events); training with the paper's recipe, {self.epochs} epochs (the "
@@ -154,8 +153,8 @@ class PipelineConfig:
     def events(self, per_frame: int = 1000) -> dict[str, int]:
         """Events each stage runs, with ``per_frame`` events per frame."""
         scenarios = 3 if self.new_rates else 1
-        dagger = (self.dagger_iterations + 1) * self.dagger_runs * (
-            self.dagger_frames or self.frames) * per_frame if self.dagger_iterations else 0
+        dagger = (self.dagger_rounds + 1) * self.dagger_runs * (
+            self.dagger_frames or self.frames) * per_frame if self.dagger_rounds else 0
         learners = len([f for f in self.features if f in self.dagger_features])
         return {"record": (self.train_runs + self.test_runs) * self.frames * per_frame,
                 "dagger": learners * dagger,
@@ -167,26 +166,10 @@ class PipelineConfig:
 #: evaluation runs x 50 frames from run 1000; see docs/dagger.md): 4 rounds, each the learner on
 #: 50 fresh runs for their first frame (the start-of-run transient, where the mean EDT per frame
 #: is decided and the expert's demonstrations hold only one example per run), its states and
-#: one perturbed copy of each (``unvail.dataset.perturbed_states``) labelled by the expert,
+#: one perturbed copy of each (``unvail_policy.dagger.perturbed_states``) labelled by the expert,
 #: then 5 warm-started epochs at learning rate 3e-4 on everything so far.
-DAGGER_DEFAULTS: dict[str, Any] = {"dagger_iterations": 4, "dagger_runs": 50, "dagger_frames": 1,
+DAGGER_DEFAULTS: dict[str, Any] = {"dagger_rounds": 4, "dagger_runs": 50, "dagger_frames": 1,
                                    "dagger_epochs": 5, "dagger_lr": 3e-4, "dagger_augment": 1}
-
-#: The first run index of DAgger's learner runs: after the expert's training and test runs
-#: (0 .. train_runs + test_runs - 1), before the evaluation runs (``DEFAULT_FIRST_RUN``, 1000).
-DAGGER_FIRST_RUN = 100
-
-
-def dagger_learner_runs(rounds: int, runs: int, *, after: int, before: int) -> range:
-    """The run indices of ``rounds`` DAgger collections of ``runs`` runs each (one more for the
-    final measurement), fresh: from ``max(DAGGER_FIRST_RUN, after)``, all below ``before``."""
-    first = max(DAGGER_FIRST_RUN, after)
-    out = range(first, first + (rounds + 1) * runs)
-    if out.stop > before:
-        raise PipelineError(f"DAgger needs runs {out.start}..{out.stop - 1}, which reach the "
-                            f"evaluation runs from {before}; use fewer --dagger-runs or rounds")
-    return out
-
 
 #: ``unvail demo``: sized by measurement: 251 s on the 2-core machine (graph recording 110 000
 #: events with the bag recorder 47 s; training 170 s, of which 40 epochs on 80 000 samples
@@ -255,86 +238,6 @@ def headline(result: PipelineResult) -> dict[str, Any]:
                                "agreement": [r["agreement"] for r in d["rounds"]]}
         out[features] = entry
     return out
-
-
-class BagCollector:
-    """DAgger's data path: run the current learner in closed loop, record each run as a bag
-    (direct engine: the graph's bytes, much faster), convert the bags with the expert's labels
-    (``unvail.dataset.samples_from_bags(..., label="expert")``).
-
-    Round ``i`` runs ``runs`` runs of ``frames`` frames, taken in turn from ``learner_runs``
-    (fresh runs, ``dagger_learner_runs``; never the test or evaluation runs). Each
-    round's data set is kept as ``out_dir/round_<i>.npz``; its bags
-    ``round_<i>_bag_runs<first>-<last>`` (one per stretch of consecutive runs) too when
-    ``keep_bags`` (they take ~1 kB per event), else they are removed once converted.
-    """
-
-    def __init__(self, scenario: Any, out_dir: Path, *, runs: int, frames: int,
-                 learner_runs: Sequence[int], engine: str = "direct", keep_bags: bool = False,
-                 progress: bool = False, augment: int = 0) -> None:
-        if not learner_runs:
-            raise PipelineError("DAgger needs the indices of the runs to run the learner on")
-        self.scenario = scenario.replace(frames=frames)
-        self.out_dir = Path(out_dir)
-        self.runs, self.frames = runs, frames
-        self.learner_runs = [int(r) for r in learner_runs]
-        self.engine, self.keep_bags, self.progress = engine, keep_bags, progress
-        self.augment = int(augment)
-
-    def runs_of(self, iteration: int) -> list[int]:
-        t = self.learner_runs
-        return [t[((iteration - 1) * self.runs + j) % len(t)] for j in range(self.runs)]
-
-    def __call__(self, model: Any, iteration: int) -> Any:
-        from unvail_model.samples import save_samples
-        from unvail_policy import BcPolicy
-
-        from .dataset import samples_from_bags
-
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        policy = BcPolicy(model, source=f"DAgger round {iteration} learner")
-        bags = []
-        # One bag per stretch of consecutive runs: opening and closing a bag costs ~0.3 s
-        # (metadata.yaml), more than a one-frame run itself.
-        for first, count in run_stretches(self.runs_of(iteration)):
-            bag = self.out_dir / f"round_{iteration}_bag_runs{first}-{first + count - 1}"
-            if bag.exists():
-                shutil.rmtree(bag)
-            result = run_scenario(self.scenario.replace(runs=count), engine=self.engine,
-                                  policy=policy, first_run=first, bag=bag, telemetry_period=0,
-                                  progress=self.progress, isolated=self.engine == "graph")
-            if result.interrupted:
-                raise KeyboardInterrupt
-            bags.append(bag)
-        samples = samples_from_bags(bags, label="expert")
-        samples.provenance["dagger"] = {"iteration": iteration, "runs": self.runs_of(iteration),
-                                        "frames": self.frames, "engine": self.engine,
-                                        "policy": "the round's learner (bc)"}
-        if self.augment:
-            samples = self._with_perturbed_copies(samples, iteration)
-        save_samples(self.out_dir / f"round_{iteration}.npz", samples)
-        if not self.keep_bags:
-            for bag in bags:
-                shutil.rmtree(bag, ignore_errors=True)
-        return samples
-
-    def _with_perturbed_copies(self, visited: Any, iteration: int) -> Any:
-        """``visited`` and ``augment`` perturbed copies of each of its states, all labelled by
-        the expert (``unvail.dataset.perturbed_states``; stream ``PERTURB + iteration`` of the
-        scenario's seed). The provenance's ``label`` stays that of the visited states (the
-        round's closed-loop agreement)."""
-        from unvail_model import rng as rngs
-        from unvail_model.samples import concat_samples
-
-        from .dataset import perturbed_states
-
-        rng = rngs.stream(self.scenario.seed, 0, rngs.PERTURB + iteration)
-        copies = perturbed_states(visited, self.scenario, copies=self.augment, rng=rng)
-        both = concat_samples([visited, copies])
-        both.provenance["label"] = visited.provenance["label"]
-        both.provenance["dagger"] = visited.provenance["dagger"]
-        both.provenance["perturbed_copies"] = {"copies": self.augment, "samples": len(copies)}
-        return both
 
 
 def _is_output(p: Path) -> bool:
@@ -421,7 +324,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
                  command: str = "") -> PipelineResult:
     """Run ``cfg`` into ``out_dir`` (prepared by ``prepare_out_dir``). ``command`` (the
     command line, for the report) is only recorded."""
-    from .commands.record import record_dataset
+    from .record import record_dataset
 
     out = Path(out_dir)
     result = PipelineResult(out_dir=out, config=cfg, command=command)
@@ -446,32 +349,34 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
         raise KeyboardInterrupt
     _write_state(result)
 
-    from unvail_policy import train_from_files
+    from unvail_model.config import scenario_from_file
+    from unvail_policy.dagger import dagger_from_files
+    from unvail_policy.train import train_from_files
+
+    from .collector import BagCollector
 
     for i, features in enumerate(cfg.features, start=1):
         dagger = cfg.dagger(features)
         log(f"[2/4] training ({features} features, {cfg.epochs} epochs, batch "
             f"{cfg.batch_size}"
-            + (f", then {dagger.iterations} DAgger round(s)" if dagger else "")
+            + (f", then {dagger.rounds} DAgger round(s)" if dagger else "")
             + f") [{i}/{len(cfg.features)}]")
         done = _timed(timings, f"train_{features}")
-        collect = None
-        if dagger is not None:
-            from unvail_model.config import scenario_from_file
-
+        common: dict[str, Any] = {
+            "features": features, "out_dir": out / f"model_{features}", "epochs": cfg.epochs,
+            "batch_size": cfg.batch_size, "seed": cfg.seed, "progress": progress}
+        train_files = ([data / "train.npz"], [data / "test.npz"])
+        if dagger is None:
+            tr = train_from_files(*train_files, **common)
+        else:
             sc = scenario_from_file(config_file)
             if cfg.scenario_seed is not None:
                 sc = sc.replace(seed=cfg.scenario_seed)
-            collect = BagCollector(sc, data / f"dagger_{features}", runs=dagger.runs,
-                                   frames=dagger.frames, learner_runs=dagger_learner_runs(
-                                       dagger.iterations, dagger.runs,
-                                       after=cfg.train_runs + cfg.test_runs,
-                                       before=cfg.eval_first_run),
-                                   augment=dagger.augment)
-        tr = train_from_files([data / "train.npz"], [data / "test.npz"], features=features,
-                              out_dir=out / f"model_{features}", epochs=cfg.epochs,
-                              batch_size=cfg.batch_size, seed=cfg.seed, progress=progress,
-                              dagger=dagger, collect=collect, log=log)
+            collector_dir = data / f"dagger_{features}"
+            tr = dagger_from_files(
+                *train_files, **common, config=dagger, scenario=sc, log=log,
+                before=cfg.eval_first_run, where=f"scenario {config_file}",
+                make_collector=functools.partial(BagCollector.from_plan, out_dir=collector_dir))
         done()
         result.training[features] = {**tr.metrics_dict(), "seconds": tr.seconds,
                                      "steps": tr.steps}
@@ -500,7 +405,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
 
     log("[4/4] figures and report")
     done = _timed(timings, "report")
-    from .report import write_pipeline_report, write_report
+    from ..report.report import write_pipeline_report, write_report
 
     for features in cfg.features:
         write_report(out / f"eval_{features}")

@@ -5,7 +5,7 @@ deep history (``unvail_ros.qos.RECORDER_QOS``; transient local where the publish
 see ``subscription_qos``), so a lockstep run loses no message: the BS starts only when the
 recorder is matched (its ``extra_subscribers`` parameter), and a protocol topic matched a moment
 late still delivers what it published before. The log time of a message is its own simulated
-time (see ``unvail.bag``); messages of topics whose bytes carry no time (foreign topics) get
+time (``unvail.bags.writer``); messages of topics whose bytes carry no time (foreign topics) get
 the node clock's receive time. Between processes, DDS may pad a payload with up to 3 zero bytes
 to a multiple of 4; the recorder stores what it receives, as ``ros2 bag record`` does.
 
@@ -22,7 +22,6 @@ Ctrl-C or SIGTERM closes the bag (index and ``metadata.yaml`` written).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,13 +33,17 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
+from unvail_model.clock import run_span
 from unvail_model.config import ScenarioConfig
 from unvail_model.errors import ConfigError
 from unvail_ros import topics as graph_topics
+from unvail_ros.compat import drain_subscriptions
 from unvail_ros.params import declare, declare_scenario, get
-from unvail_ros.qos import RECORDER_QOS
+from unvail_ros.qos import LIVELINESS_QOS, RECORDER_QOS
 
-from .bag import BagError, BagWriter, bag_custom_data, log_time_function, offered_qos
+from .errors import BagError
+from .files import bag_custom_data
+from .writer import BagWriter, log_time_function, offered_qos
 
 __all__ = ["BagRecorderNode", "main", "run_recorder", "default_bag_path", "subscription_qos"]
 
@@ -135,6 +138,9 @@ class BagRecorderNode(Node):
                                                       default_bag_path())
         self.bag = BagWriter(path, custom_data=bag_custom_data(scenario, engine=engine))
         self.path = self.bag.path
+        # Never published: its DDS liveliness tells the BS this recorder lives (docs/faults.md).
+        self._alive = self.create_publisher(graph_topics.msg_class(graph_topics.EMPTY),
+                                            graph_topics.RECORDER_ALIVE, LIVELINESS_QOS)
         self._subs: list[Subscription] = []
         self._pending: set[str] = set()  # wanted topics whose type is not known yet
         self._skipped: set[str] = set()
@@ -166,7 +172,7 @@ class BagRecorderNode(Node):
     # -- subscriptions ---------------------------------------------------------------------
     def _record(self, name: str, msgtype: str, qos: list[Any]) -> None:
         conn = self.bag.add_topic(name, msgtype, qos)
-        log_time = log_time_function(name, msgtype, self.n)
+        log_time = log_time_function(name, msgtype, self.n, span=run_span(self.scenario))
         write = self.bag.write
         now = self.get_clock().now
 
@@ -214,21 +220,9 @@ class BagRecorderNode(Node):
     # -- shutdown --------------------------------------------------------------------------
     def drain(self) -> int:
         """Write messages that arrived but were not handed to a callback yet (the executor
-        stopped first); returns how many. Per topic they come after the ones written."""
-        taken = 0
-        for sub in self._subs:
-            callback: Callable[[bytes], None] = sub.callback
-            try:
-                with sub.handle:
-                    while True:
-                        got = sub.handle.take_message(sub.msg_type, True)
-                        if got is None:
-                            break
-                        callback(got[0])
-                        taken += 1
-            except Exception:  # context already shut down: nothing to take
-                continue
-        return taken
+        stopped first); returns how many. Per topic they come after the ones written
+        (``unvail_ros.compat.drain_subscriptions``: its rclpy hook, or its public fallback)."""
+        return drain_subscriptions(self, self._subs)
 
     def close(self) -> None:
         """Drain pending messages and close the bag (idempotent)."""
@@ -245,7 +239,7 @@ class BagRecorderNode(Node):
 
     def destroy_node(self) -> None:
         self.close()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
 
 
 def run_recorder(args: list[str] | None = None) -> int:

@@ -2,10 +2,10 @@
 
 Two writers produce the same bag, message for message:
 
-- ``BagRecorderNode`` (in ``unvail.recorder_node``, importable from here) subscribes with
-  ``raw=True`` to the graph's topics and writes the CDR bytes it receives;
-- ``DirectBagWriter`` rebuilds, from the direct engine's ``EventRecord``s, the bytes every node
-  would have published (the same ``unvail_ros`` encoders, the same random streams).
+- ``BagRecorderNode`` (``unvail.bags.recorder_node``) subscribes with ``raw=True`` to the
+  graph's topics and writes the CDR bytes it receives;
+- ``DirectBagWriter`` (here) rebuilds, from the direct engine's ``EventRecord``s, the bytes every
+  node would have published (the same ``unvail_ros`` encoders, the same random streams).
 
 The log time of a message is its own simulated time, not its receive time, so a bag is a pure
 function of the seed: protocol records carry ``run`` and ``time`` (frame metrics ``end_time``),
@@ -13,30 +13,29 @@ stamped messages their header stamp, ``/clock`` its value (``unvail_model.clock.
 
 Bags are written with rosbags' ``Writer`` (rosbag2 version 9, MCAP storage, ``ros2msg``
 schemas generated from the Jazzy typestore, so a reader needs nothing from this project). The
-scenario travels in the bag's ``custom_data`` (``metadata.yaml``, and the ``rosbag2`` metadata
-record inside the ``.mcap``): key ``unvail.scenario``, the scenario's ROS parameters as JSON.
-A bag is closed -- index and ``metadata.yaml`` written -- on success, on Ctrl-C and on errors,
-so an interrupted run leaves a bag that opens and holds every message written before.
+scenario travels in the bag's ``custom_data`` (``unvail.bags.files``). A bag is closed -- index
+and ``metadata.yaml`` written -- on success, on Ctrl-C and on errors, so an interrupted run
+leaves a bag that opens and holds every message written before.
 """
 
 from __future__ import annotations
 
-import json
 import struct
 from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Final
 
-from unvail_model import __version__
-from unvail_model.clock import ros_time_ns
-from unvail_model.config import ScenarioConfig, scenario_from_parameters
-from unvail_model.errors import UnvailError
+from unvail_model.clock import ros_time_ns, run_span
+from unvail_model.config import ScenarioConfig
 from unvail_model.metrics import EventRecord, FrameMetrics
 from unvail_model.ue import UeMobility, UeModel
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec, decode_clock, encode_clock
 from unvail_ros.telemetry import is_telemetry_event, uav_battery, uav_pose, ue_pose
+
+from .errors import BagError, BagExistsError
+from .files import bag_custom_data
 
 if TYPE_CHECKING:
     from rosbags.interfaces import Connection, Qos
@@ -44,44 +43,21 @@ if TYPE_CHECKING:
 
     from unvail_model.engine import RunResult
 
-    from .recorder_node import BagRecorderNode
-
 __all__ = [
-    "BagError",
-    "BagExistsError",
     "BagWriter",
     "DirectBagWriter",
-    "BagRecorderNode",
     "LogTime",
     "log_time_function",
     "offered_qos",
-    "bag_custom_data",
-    "scenario_from_custom_data",
     "check_new_bag_path",
-    "SCENARIO_KEY",
-    "VERSION_KEY",
-    "ENGINE_KEY",
-    "TELEMETRY_PERIOD_KEY",
     "BAG_VERSION",
 ]
 
 #: rosbag2 metadata version written (the one Jazzy's ``ros2 bag`` writes and reads).
-BAG_VERSION = 9
-SCENARIO_KEY = "unvail.scenario"
-VERSION_KEY = "unvail.version"
-ENGINE_KEY = "unvail.engine"
-TELEMETRY_PERIOD_KEY = "unvail.telemetry_period"
+BAG_VERSION: Final = 9
 
 #: Given a message's CDR bytes, its log time in nanoseconds.
 LogTime = Callable[[bytes], int]
-
-
-class BagError(UnvailError):
-    """A bag cannot be written or read; the message names the bag and the problem."""
-
-
-class BagExistsError(BagError, FileExistsError):
-    """The bag path exists already; bags are never overwritten."""
 
 
 def check_new_bag_path(path: Path) -> None:
@@ -91,15 +67,6 @@ def check_new_bag_path(path: Path) -> None:
             f"bag path {path} exists already; bags are never overwritten: remove it or "
             "choose another --bag path")
 
-
-def __getattr__(name: str) -> Any:
-    # The recorder node needs rclpy; the direct engine's writer must not, so the node lives
-    # in its own module and is imported on first use.
-    if name == "BagRecorderNode":
-        from .recorder_node import BagRecorderNode
-
-        return BagRecorderNode
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # -- QoS offered by the graph's publishers (recorded like `ros2 bag record` does) ------------
@@ -134,11 +101,11 @@ def offered_qos(topic: str, ue_count: int) -> list[Qos]:
 # -- log times ---------------------------------------------------------------------------------
 
 _STAMPED = {topics.CLOCK_TYPE, topics.POSE_STAMPED, topics.POINT_STAMPED,
-            topics.BATTERY_STATE, "std_msgs/msg/Header"}
+            topics.BATTERY_STATE, topics.DIAGNOSTIC_ARRAY, "std_msgs/msg/Header"}
 _DOUBLE = struct.Struct("<d")
 
 
-def _record_time(record: topics.Record) -> LogTime:
+def _record_time(record: topics.Record, span: int) -> LogTime:
     codec = RecordCodec(record)
     time_field = "time" if "time" in record.fields else "end_time"
     run_at = codec.data_offset + 8 * record.index("run")
@@ -146,74 +113,34 @@ def _record_time(record: topics.Record) -> LogTime:
     unpack = _DOUBLE.unpack_from
 
     def log_time(data: bytes) -> int:
-        return ros_time_ns(int(unpack(data, run_at)[0]), unpack(data, time_at)[0])
+        return ros_time_ns(int(unpack(data, run_at)[0]), unpack(data, time_at)[0], span)
 
     return log_time
 
 
-def log_time_function(topic: str, msgtype: str, ue_count: int) -> LogTime | None:
+def log_time_function(topic: str, msgtype: str, ue_count: int, *,
+                      span: int) -> LogTime | None:
     """How to read the simulated time of a message of ``topic``, or ``None`` if its bytes do
     not say (the recorder then uses the receive time).
 
     Protocol records: ``ros_time_ns(run, time)`` (frame metrics: ``end_time``); ``/clock``
-    and messages that start with a ``std_msgs/Header``: the stamp.
+    and messages that start with a ``std_msgs/Header``: the stamp; ``/scene``: its first
+    marker's stamp.
     """
     for record in topics.protocol_topics(ue_count):
         if record.topic == topic and record.msgtype == msgtype:
-            return _record_time(record)
+            return _record_time(record, span)
     if msgtype in _STAMPED:
         return decode_clock
+    if topic == topics.SCENE and msgtype == topics.MARKER_ARRAY:
+        from unvail_ros.scene import marker_array_time
+
+        return marker_array_time
     return None
 
 
-# -- custom data ---------------------------------------------------------------------------------
-
-def bag_custom_data(scenario: ScenarioConfig, *, engine: str,
-                    telemetry_period: int | None = None) -> dict[str, str]:
-    """The ``custom_data`` of a bag: the scenario (JSON of its ROS parameters), the engine that
-    wrote it and this project's version. ``custom_data`` is rosbag2's own place for it:
-    ``ros2 bag info`` shows it, readers get it without decoding a topic."""
-    out = {SCENARIO_KEY: json.dumps(scenario.to_parameters(), sort_keys=True),
-           VERSION_KEY: __version__, ENGINE_KEY: engine}
-    if telemetry_period is not None:
-        out[TELEMETRY_PERIOD_KEY] = str(telemetry_period)
-    return out
-
-
-def scenario_from_custom_data(custom_data: Mapping[str, str] | None,
-                              where: str) -> ScenarioConfig | None:
-    """The scenario a bag recorded, or ``None`` if it has none (a foreign bag)."""
-    if not custom_data or SCENARIO_KEY not in custom_data:
-        return None
-    try:
-        params = json.loads(custom_data[SCENARIO_KEY])
-        return scenario_from_parameters(params)
-    except (ValueError, TypeError, UnvailError) as err:
-        raise BagError(f"{where}: custom_data '{SCENARIO_KEY}' is not a valid scenario: "
-                       f"{err}") from err
-
 
 # -- writing --------------------------------------------------------------------------------------
-
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ").pack  # opcode, length, channel, sequence, 2 times
-_CHUNK_SIZE = 2**20  # rosbags closes a chunk once it holds more than this many bytes
-
-
-def _fast_storage(writer: Any) -> Any:
-    """rosbags' MCAP storage of ``writer`` if ``BagWriter.write`` may append to it directly
-    (uncompressed, the layout of rosbags 0.11), else ``None`` (rosbags' own write is used)."""
-    from rosbags.rosbag2.enums import CompressionMode
-    from rosbags.rosbag2.storage_mcap import McapWriter
-
-    storage = writer.storage
-    chunk = getattr(storage, "chunk", None)
-    if type(storage) is not McapWriter or writer.compression_mode != CompressionMode.NONE or \
-            storage.compression or not all(hasattr(chunk, a) for a in (
-                "message_start_time", "message_end_time", "bio", "msgs")) or \
-            not hasattr(storage, "channel_stats") or not hasattr(storage, "close_chunk"):
-        return None
-    return storage
-
 
 @lru_cache(maxsize=1)
 def _typestore() -> Typestore:
@@ -225,6 +152,8 @@ def _typestore() -> Typestore:
 class BagWriter:
     """A rosbag2 (version 9, MCAP) bag being written: topics are added, then raw CDR messages.
 
+    ``write`` appends through ``unvail.bags.rosbags_compat`` (the one door to rosbags'
+    internals; the same bytes as rosbags' ``Writer.write``, which is its fallback).
     ``close()`` (idempotent; also on leaving a ``with`` block, error or not) writes the index
     and ``metadata.yaml``: unlike rosbags' own context manager, an error does not abort the bag,
     so everything written before stays readable.
@@ -233,6 +162,8 @@ class BagWriter:
     def __init__(self, path: str | Path, *, custom_data: Mapping[str, str] | None = None) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.errors import WriterError
+
+        from .rosbags_compat import message_appender
 
         self.path = Path(path)
         check_new_bag_path(self.path)
@@ -248,10 +179,15 @@ class BagWriter:
             raise BagExistsError(f"cannot create bag {self.path}: {err}") from err
         self.connections: dict[str, Connection] = {}
         self._closed = False
-        self._storage = _fast_storage(self._writer)
-        self._counts = self._writer.counts
-        if self._storage is None:
-            self.write = self._writer.write  # type: ignore[method-assign]
+        self._appender = message_appender(self._writer)
+        #: ``write(connection, log_time_ns, data)``: append one message (``data``: its CDR
+        #: bytes) with log time ``log_time_ns``.
+        self.write: Callable[[Connection, int, bytes], None] = self._appender.write
+
+    @property
+    def fast(self) -> bool:
+        """Whether messages go through the rosbags hook (else rosbags' ``Writer.write``)."""
+        return self._appender.fast
 
     def add_topic(self, topic: str, msgtype: str, qos: Sequence[Qos] = ()) -> Connection:
         """Add a topic, its message definition taken from the Jazzy typestore."""
@@ -267,40 +203,6 @@ class BagWriter:
         self.connections[topic] = conn
         return conn
 
-    def write(self, connection: Connection, log_time_ns: int, data: bytes) -> None:
-        """Append one message (``data``: its CDR bytes) with log time ``log_time_ns``.
-
-        The same bytes and bookkeeping as rosbags' ``Writer.write`` for an uncompressed MCAP
-        bag (a test compares the files), in one ``struct.pack``: rosbags' own path builds each
-        record from a dozen small writes and runs at ~65 k messages/s here, this at ~200 k/s.
-        """
-        storage = self._storage
-        chunk = storage.chunk
-        bio = chunk.bio
-        cid = connection.id
-        chunk.msgs[cid].append((log_time_ns, bio.tell()))
-        bio.write(_MESSAGE_HEAD(0x05, 22 + len(data), cid, 0, log_time_ns, log_time_ns))
-        bio.write(data)
-        self._counts[cid] += 1
-        storage.channel_stats[cid] += 1
-        if log_time_ns < chunk.message_start_time:
-            chunk.message_start_time = log_time_ns
-        if log_time_ns > chunk.message_end_time:
-            chunk.message_end_time = log_time_ns
-        if bio.tell() > _CHUNK_SIZE:
-            self._fold_times()
-            storage.close_chunk()
-
-    def _fold_times(self) -> None:
-        """Carry the open chunk's time range into the bag's (rosbags tracks both per
-        message; the fast path only the chunk's, until the chunk closes)."""
-        chunk, storage, writer = self._storage.chunk, self._storage, self._writer
-        storage.message_start_time = min(storage.message_start_time, chunk.message_start_time)
-        storage.message_end_time = max(storage.message_end_time, chunk.message_end_time)
-        if chunk.msgs:
-            writer.min_timestamp = min(writer.min_timestamp, chunk.message_start_time)
-            writer.max_timestamp = max(writer.max_timestamp, chunk.message_end_time)
-
     @property
     def counts(self) -> dict[str, int]:
         """Messages written so far, per topic."""
@@ -314,8 +216,7 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
-        if self._storage is not None:
-            self._fold_times()
+        self._appender.finish()
         self._writer.close()
 
     def __enter__(self) -> BagWriter:
@@ -345,6 +246,7 @@ class DirectBagWriter:
                            "(0 turns telemetry off)")
         self.scenario = scenario
         self.telemetry_period = telemetry_period
+        self._span = run_span(scenario)  # seconds of ROS time per run
         n = self.n = scenario.ue_count
         self._bag = BagWriter(bag_path, custom_data=bag_custom_data(
             scenario, engine=engine, telemetry_period=telemetry_period))
@@ -378,6 +280,13 @@ class DirectBagWriter:
         self._mobility: list[UeMobility] = []
         self._arrivals: list[UeModel] = []
         self._initial_battery = 0.0
+        # /scene and /diagnostics, as the BS publishes them (unvail_ros.scene)
+        from unvail_ros.scene import SceneTracker
+
+        self._scene = SceneTracker(scenario)
+        self._c_scene, self._c_diagnostics = c[topics.SCENE], c[topics.DIAGNOSTICS]
+        self._ue_dropped = [0] * n
+        self._frame, self._frame_dropped = -1, 0
 
     @property
     def counts(self) -> dict[str, int]:
@@ -399,14 +308,16 @@ class DirectBagWriter:
         # do not depend on service): their next_arrival tells when the BS polls each UE.
         self._arrivals = make_ues(s, run, self._sectors)
         self._initial_battery = make_uav(s, run, self._sectors).battery
+        self._ue_dropped = [0] * self.n
+        self._frame, self._frame_dropped = -1, 0
 
     def event(self, record: EventRecord, drops: tuple[int, ...]) -> None:
         """Write one event's messages: what the BS, the UEs and the UAV publish for it."""
         if record.run != self._run:
             self.start_run(record.run)
-        write = self._write
+        write, span = self._write, self._span
         run, frame, event, t = record.run, record.frame, record.event, record.time
-        ns = ros_time_ns(run, t)
+        ns = ros_time_ns(run, t, span)
         epf = self.scenario.events_per_frame
         telemetry = is_telemetry_event(event, self.telemetry_period)
         every = topics.polls_every_ue(event, epf, self.telemetry_period)
@@ -428,7 +339,7 @@ class DirectBagWriter:
                  ue.next_arrival)))
             if telemetry:
                 x, y = self._mobility[i].advance_to(t)
-                write(self._c_ue_pose[i], ns, ue_pose(run, t, x, y))
+                write(self._c_ue_pose[i], ns, ue_pose(run, t, x, y, span=span))
         # BS: X2 scheduling information
         write(self._c_x2, ns, self._x2((run, frame, event, t, self.n, *q, *sectors,
                                         record.dropped)))
@@ -437,9 +348,10 @@ class DirectBagWriter:
         write(self._c_grant[k], ns, self._grant((run, frame, event, t, k, record.move,
                                                  record.uav_sector)))
         if telemetry:
-            write(self._c_uav_pose, ns, uav_pose(self.scenario, run, t, record.uav_sector))
+            write(self._c_uav_pose, ns, uav_pose(self.scenario, run, t, record.uav_sector,
+                                                    span=span))
             write(self._c_battery, ns, uav_battery(run, t, record.battery,
-                                                   self._initial_battery))
+                                                   self._initial_battery, span=span))
         # UE k: uplink; UAV: relay
         delivered = 1.0 if record.delivered else 0.0
         write(self._c_uplink[k], ns, self._uplink(
@@ -449,10 +361,28 @@ class DirectBagWriter:
              record.uav_sector_before, record.uav_sector, record.distance, delivered,
              record.service_demand, record.service_time, record.energy,
              1.0 if k != record.active_ue else 0.0, record.battery)))
+        # BS: the scene and diagnostics after the relay (unvail_bs.bs_node._publish_scene)
+        if frame != self._frame:
+            self._frame, self._frame_dropped = frame, 0
+        if record.dropped:
+            self._frame_dropped += record.dropped
+            cum = self._ue_dropped
+            for i, d in enumerate(drops):
+                cum[i] += d
+        if telemetry:
+            served = list(q)
+            if record.delivered:
+                served[k] -= 1
+            scene = self._scene
+            scene_bytes, diagnostics = scene.messages(scene.state(
+                run, frame, event, t, served, sectors, self._ue_dropped, self._frame_dropped,
+                record.uav_sector, k, record.delivered, record.battery))
+            write(self._c_scene, ns, scene_bytes)
+            write(self._c_diagnostics, ns, diagnostics)
 
     def frame(self, row: FrameMetrics) -> None:
         """Write a finished frame's ``/bs/frame_metrics`` (log time: its ``end_time``)."""
-        self._bag.write(self._c_fm, ros_time_ns(row.run, row.end_time),
+        self._bag.write(self._c_fm, ros_time_ns(row.run, row.end_time, self._span),
                         self._fm([float(v) for v in row.as_dict().values()]))
 
     def end_run(self, result: RunResult) -> None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import platform
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -18,13 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from unvail_model import __version__
 from unvail_model.config import ScenarioConfig
 from unvail_model.engine import run_direct
 from unvail_model.errors import UnvailError
 from unvail_model.metrics import EventRecord, FrameMetrics
 from unvail_model.output import FramesWriter, write_json_atomic
 from unvail_model.policy import Policy
+from unvail_model.summary import summary_dict
+from unvail_model.summary import totals as summary_totals
 
 __all__ = ["EmulationResult", "run_scenario", "ENGINES", "RunnerError"]
 
@@ -59,38 +59,14 @@ class EmulationResult:
         return self.events / t if t > 0 else 0.0
 
     def totals(self) -> dict[str, float]:
-        f = self.frames
-        n = len(f) or 1
-        return {
-            "frames": len(f),
-            "delivered": sum(r.delivered for r in f),
-            "dropped": sum(r.dropped for r in f),
-            "energy": sum(r.energy for r in f),
-            "service_time": sum(r.service_time for r in f),
-            "switches": sum(r.switches for r in f),
-            "moves": sum(r.moves for r in f),
-            "mean_edt": sum(r.edt for r in f) / n,
-            "mean_dropped_per_frame": sum(r.dropped for r in f) / n,
-            "mean_energy_per_frame": sum(r.energy for r in f) / n,
-            "longest_session": max((r["longest_session"] for r in self.runs), default=0),
-        }
+        return summary_totals(self.frames, self.runs)
 
     def summary(self) -> dict[str, Any]:
-        return {
-            "engine": self.engine,
-            "policy": self.policy,
-            "completed": self.completed,
-            "interrupted": self.interrupted,
-            "scenario": self.scenario.to_parameters(),
-            "seed": self.scenario.seed,
-            "runs": self.runs,
-            "totals": self.totals(),
-            "events": self.events,
-            "wall_time": self.wall_time,
-            "run_time": self.run_time,
-            "events_per_second": self.events_per_second,
-            "versions": {"unvail": __version__, "python": platform.python_version()},
-        }
+        """``summary.json``: the one schema of every engine (``unvail_model.summary``)."""
+        return summary_dict(engine=self.engine, policy=self.policy, scenario=self.scenario,
+                            runs=self.runs, frames=self.frames, wall_time=self.wall_time,
+                            run_time=self.run_time, completed=self.completed,
+                            interrupted=self.interrupted)
 
 
 class _Stop:
@@ -157,6 +133,12 @@ def run_scenario(scenario: ScenarioConfig, *, engine: str = "graph",
     writer = FramesWriter(out / "frames.csv") if out is not None else None
     bar = _progress(scenario.runs * scenario.frames, progress, f"{engine} {policy_name}")
 
+    def frames_rerun(run: int) -> None:
+        # A lost node came back and the graph re-runs ``run``: drop its aborted attempt's rows.
+        result.frames[:] = [f for f in result.frames if f.run != run]
+        if writer is not None:
+            writer.rewrite(result.frames)
+
     def frame_done(row: FrameMetrics) -> None:
         result.frames.append(row)
         if writer is not None:
@@ -177,7 +159,7 @@ def run_scenario(scenario: ScenarioConfig, *, engine: str = "graph",
                             bag, telemetry_period)
             else:
                 _run_graph(scenario, result, policy, model_path, first_run, frame_done, stop,
-                           bag, telemetry_period, isolated)
+                           bag, telemetry_period, isolated, on_rerun=frames_rerun)
     finally:
         result.wall_time = time.perf_counter() - start
         result.interrupted = stop.requested or any(
@@ -228,7 +210,7 @@ def _run_direct(scenario: ScenarioConfig, result: EmulationResult, policy: str |
     pol = _make_policy(policy, model_path)
     bag_sink = None
     if bag is not None:
-        from .bag import DirectBagWriter
+        from ..bags.writer import DirectBagWriter
 
         bag_sink = DirectBagWriter(bag, scenario, telemetry_period=telemetry_period)
     try:
@@ -251,8 +233,7 @@ def _run_direct(scenario: ScenarioConfig, result: EmulationResult, policy: str |
             if bag_sink is not None:
                 bag_sink.end_run(r)
             result.events += r.events
-            result.runs.append({"run": run, "events": r.events, "end_reason": r.end_reason,
-                                "longest_session": r.longest_session, "end_time": r.end_time})
+            result.runs.append(r.as_dict())
             if r.end_reason == "interrupted" or stop.requested:
                 if r.end_reason != "interrupted":
                     result.runs[-1]["end_reason"] = "interrupted"
@@ -274,7 +255,8 @@ def _parameters(scenario: ScenarioConfig, **extra: Any) -> list[Any]:
 def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | Policy,
                model_path: str | None, first_run: int,
                frame_done: Callable[[FrameMetrics], None], stop: _Stop,
-               bag: str | Path | None, telemetry_period: int, isolated: bool) -> None:
+               bag: str | Path | None, telemetry_period: int, isolated: bool,
+               on_rerun: Callable[[int], None] | None = None) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -296,7 +278,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
     try:
         extra = 1 if bag is not None else 0
         if bag is not None:
-            from .bag import BagRecorderNode
+            from ..bags.recorder_node import BagRecorderNode
 
             recorder = BagRecorderNode(bag, scenario=scenario, context=context)
             nodes.append(recorder)
@@ -317,6 +299,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
             bs.trace = result.trace
         bs.on_frame = frame_done
         bs.on_run_end = lambda st: result.runs.append(st.as_dict())
+        bs.on_rerun = on_rerun
         stop.callbacks.append(bs.request_stop)
         executor = EventsExecutor(context=context)
         for n in nodes:

@@ -1,0 +1,394 @@
+"""The separate-process graph beside the in-process graph and the direct engine, in one run,
+and where an event's time goes between processes.
+
+    python benchmarks/processes.py [--frames 3] [--direct-frames 50] [--round-trips 3000]
+                                   [--repeat 3] [--config config/paper.yaml]
+                                   [--telemetry-period 10]
+
+Four measurements on the same scenario (default: the paper's, expert, default telemetry):
+
+1. the direct engine (``run_direct``, no ROS);
+2. the in-process graph (``run_scenario(engine="graph")``: every node in this process);
+3. the separate-process graph (``unvail.system.launch``: every node in its own process, the
+   colcon-built executables, as ``unvail launch``); events/s from the BS's ``summary.json``
+   (its start-up excluded);
+4. lockstep round trips between two processes (this one and an echo process started by this
+   script with the same QoS, executor and raw CDR publishing as the nodes): the cost of one
+   cross-process hop, measured while nothing else of this benchmark runs.
+
+Then the account: an event is a chain of messages each waiting for the one before, across
+processes. The BS polls the UEs whose buffer can have changed (poll + BSR: 2 hops, on the
+events that poll; the fraction is counted from a direct-engine bag of the same run), then
+X2 -> UAV, grant -> UE, uplink -> UAV, relay -> BS (4 hops, every event). ``/clock``, poses,
+battery and frame metrics are not waited for. Hops per event x one-way latency (half a round
+trip) is the time an event cannot go below with this protocol; the rest is the nodes' work.
+The machine may be loaded by other processes: both sides of every ratio come from this run.
+Always exits 0 unless an argument is invalid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+PING, PONG = "/bench/ping", "/bench/pong"
+
+
+# -- the two-process round trip ----------------------------------------------------------------
+
+def _qos() -> Any:
+    from unvail_ros.qos import PROTOCOL_QOS
+
+    return PROTOCOL_QOS
+
+
+def echo_main(count: int) -> int:
+    """The echo side: publish every ``/bench/ping`` payload back on ``/bench/pong``."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
+
+    from unvail_ros import topics
+    from unvail_ros.codec import raw_publish
+
+    rclpy.init()
+    node = rclpy.create_node("bench_echo")
+    fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
+    pub = node.create_publisher(fma, PONG, _qos())
+    send = raw_publish(pub)
+    done: Future = Future()
+    seen = [0]
+
+    def on_ping(data: bytes) -> None:
+        send(data)
+        seen[0] += 1
+        if seen[0] >= count:
+            done.set_result(True)
+
+    node.create_subscription(fma, PING, on_ping, _qos(), raw=True)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    deadline = time.monotonic() + 120
+    while not done.done() and time.monotonic() < deadline:
+        executor.spin_until_future_complete(done, timeout_sec=0.25)
+    time.sleep(0.2)  # let the last pong leave
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def measure_round_trips(count: int, domain_id: int) -> tuple[float, str]:
+    """Lockstep round trips per second between this process and an echo process."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
+
+    from unvail_ros import topics
+    from unvail_ros.codec import RecordCodec, raw_publish
+
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id),
+           "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ.update({k: env[k] for k in old})
+    warmup = 200
+    echo = subprocess.Popen([sys.executable, __file__, "--echo", str(count + warmup)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node("bench_ping", context=context)
+        fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
+        # an X2-sized record: the largest message of the chain
+        payload = RecordCodec(topics.Record(topics.X2, topics.x2_fields(5))).encode(
+            [0.0] * len(topics.x2_fields(5)))
+        pub = node.create_publisher(fma, PING, _qos())
+        send = raw_publish(pub)
+        done: Future = Future()
+        state = {"n": 0, "t0": 0.0}
+
+        def on_pong(data: bytes) -> None:
+            state["n"] += 1
+            if state["n"] == warmup:
+                state["t0"] = time.perf_counter()
+            if state["n"] >= warmup + count:
+                done.set_result(time.perf_counter() - state["t0"])
+                return
+            send(payload)
+
+        sub = node.create_subscription(fma, PONG, on_pong, _qos(), raw=True)
+        executor = EventsExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 60
+        while (pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1) and \
+                time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if pub.get_subscription_count() < 1:
+            return 0.0, "not measured: the echo process never matched"
+        send(payload)
+        while not done.done() and time.monotonic() < deadline + 60:
+            executor.spin_until_future_complete(done, timeout_sec=0.25)
+        executor.shutdown()
+        node.destroy_node()
+        if not done.done():
+            return 0.0, "not measured: round trips stalled"
+        seconds = done.result()
+        return count / seconds, f"{count} round trips in {seconds:.3f} s"
+    finally:
+        rclpy.try_shutdown(context=context)
+        try:
+            echo.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            echo.wait()
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+# -- the engines ---------------------------------------------------------------------------------
+
+def measure_direct(scenario: Any, frames: int) -> tuple[int, float]:
+    from unvail_model import ExpertPolicy, run_direct
+
+    start = time.perf_counter()
+    events = run_direct(scenario, ExpertPolicy(), 0, frames).events
+    return events, time.perf_counter() - start
+
+
+def measure_in_process(scenario: Any, frames: int, telemetry: int) -> tuple[int, float] | str:
+    from unvail.experiments.runner import run_scenario
+
+    try:
+        r = run_scenario(scenario, engine="graph", runs=1, frames=frames, isolated=True,
+                         telemetry_period=telemetry)
+    except Exception as err:  # a benchmark reports a broken graph and goes on
+        return f"not measured: {type(err).__name__}: {err}"
+    return r.events, r.run_time or r.wall_time
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a live process (``/proc/<pid>/stat``), 0 if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class CpuSampler:
+    """Samples every node process's CPU time at each frame line of a launch: the CPU per
+    event of each node while the graph runs (start-up and shutdown excluded)."""
+
+    def __init__(self) -> None:
+        self.pids: dict[str, int] = {}
+        self.samples: list[tuple[float, dict[str, float]]] = []
+        self.lines: list[str] = []
+
+    def __call__(self, line: str) -> None:
+        import re
+
+        self.lines.append(line)
+        if line.startswith("launched "):
+            self.pids = {m[1]: int(m[2]) for m in re.finditer(r"(\w+) pid (\d+)", line)}
+        elif re.match(r"run \d+ frame \d+:", line):
+            self.samples.append((time.perf_counter(),
+                                 {n: _cpu_seconds(pid) for n, pid in self.pids.items()}))
+
+    def per_event(self, events_per_frame: int) -> tuple[dict[str, float], float] | None:
+        """(CPU seconds per event of each node, wall seconds per event) between the first
+        and the last frame line, or ``None`` with fewer than two."""
+        if len(self.samples) < 2:
+            return None
+        (t0, c0), (t1, c1) = self.samples[0], self.samples[-1]
+        events = events_per_frame * (len(self.samples) - 1)
+        return {n: (c1[n] - c0[n]) / events for n in c0 if n in c1}, (t1 - t0) / events
+
+
+def measure_processes(config: Path, frames: int, telemetry: int, work: Path,
+                      domain_id: int, sampler: CpuSampler | None = None,
+                      ) -> tuple[int, float, str] | str:
+    """Events and BS wall time of a launch (``sampler``: CPU samples at each frame)."""
+    from unvail.system.launch import LaunchOptions, launch
+
+    out = work / "launch"
+    log = sampler if sampler is not None else CpuSampler()
+    try:
+        result = launch(LaunchOptions(config=config, out=out, runs=1, frames=frames,
+                                      domain_id=domain_id, telemetry_period=telemetry,
+                                      progress=True), log=log)
+    except Exception as err:
+        return f"not measured: {type(err).__name__}: {err}"
+    if result.exit_code != 0:
+        return (f"not measured: the BS exited with {result.exit_code}: "
+                + " | ".join(log.lines[-3:]))
+    summary = json.loads((out / "summary.json").read_text())
+    return summary["events"], summary["wall_time"], "BS start-up excluded"
+
+
+def poll_fraction(scenario: Any, frames: int, telemetry: int,
+                  work: Path) -> tuple[float, float]:
+    """The fraction of events on which the BS polls at least one UE (poll + BSR on the
+    chain), and the messages per event of all topics, counted in the direct engine's bag of
+    the same run (the same messages as the graph's, tested)."""
+    from mcap.reader import make_reader
+
+    from unvail.experiments.runner import run_scenario
+    from unvail_ros import topics
+    from unvail_ros.codec import RecordCodec
+
+    bag = work / "bag"
+    r = run_scenario(scenario, engine="direct", runs=1, frames=frames, bag=bag,
+                     telemetry_period=telemetry)
+    unpack = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS)).unpacker(
+        ("run", "event"))
+    polled: set[tuple[float, float]] = set()
+    polls = {topics.poll_topic(i) for i in range(scenario.ue_count)}
+    (mcap,) = bag.glob("*.mcap")
+    with open(mcap, "rb") as f:
+        reader = make_reader(f)
+        for _s, _channel, message in reader.iter_messages(topics=sorted(polls)):
+            polled.add(tuple(unpack(bytes(message.data))))
+        stats = reader.get_summary().statistics
+    if not r.events:
+        return 0.0, 0.0
+    return len(polled) / r.events, stats.message_count / r.events
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=3,
+                        help="frames of the two graphs (default 3; CPU is sampled between "
+                             "the first and the last frame)")
+    parser.add_argument("--direct-frames", type=int, default=50,
+                        help="frames of the direct engine (default 50)")
+    parser.add_argument("--round-trips", type=int, default=3000,
+                        help="round trips between two processes (default 3000)")
+    parser.add_argument("--telemetry-period", type=int, default=10,
+                        help="telemetry period of the graphs (default 10, the default)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="ROS parameter file (default: config/paper.yaml)")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="rounds of all measurements; the best of each counts (default 3)")
+    parser.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.echo is not None:
+        return echo_main(args.echo)
+    for name in ("frames", "direct_frames", "round_trips", "repeat"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+
+    from unvail.system.launch import free_domain_id
+    from unvail_model import scenario_from_file
+
+    config = args.config or Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
+    scenario = scenario_from_file(config).replace(runs=1)
+    tel = args.telemetry_period
+    print(f"scenario {scenario.name}: {scenario.ue_count} UEs, {scenario.events_per_frame} "
+          f"events/frame, expert, telemetry every {tel} events; CPython "
+          f"{platform.python_version()}, {os.cpu_count()} CPUs, load average "
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} (other processes share them)")
+    periods = [tel] if tel == 0 else [tel, 0]
+    cpu: tuple[dict[str, float], float] | None = None
+    best: dict[str, tuple[int, float, str]] = {}
+    failures: dict[str, str] = {}
+
+    def keep(name: str, got: tuple[int, float, str] | str) -> None:
+        if isinstance(got, str):
+            failures.setdefault(name, got)
+        elif got[1] > 0 and (name not in best or got[0] / got[1] >
+                             best[name][0] / best[name][1]):
+            best[name] = got
+
+    with tempfile.TemporaryDirectory(prefix="unvail-bench-") as tmp:
+        work = Path(tmp)
+        domain_id = free_domain_id()
+        # Rounds interleave the measurements, so that load from other processes spreads over
+        # all of them; the best round of each counts.
+        for r in range(args.repeat):
+            keep("direct engine", (*measure_direct(scenario, args.direct_frames), ""))
+            inproc = measure_in_process(scenario, args.frames, tel)
+            keep("in-process graph", inproc if isinstance(inproc, str) else (*inproc, ""))
+            for period in periods:
+                name = f"separate processes (telemetry {period or 'off'})"
+                sampler = CpuSampler()
+                got = measure_processes(config, args.frames, period, work / f"{r}-{period}",
+                                        domain_id, sampler)
+                keep(name, got)
+                if period == tel and best.get(name) is got:
+                    cpu = sampler.per_event(scenario.events_per_frame)
+            rate, note = measure_round_trips(args.round_trips, domain_id)
+            keep("2-process round trips", (args.round_trips, args.round_trips / rate, note)
+                 if rate else note)
+        fraction, per_event = poll_fraction(scenario, args.frames, tel, work)
+    rows: list[tuple[str, str]] = []
+    names = ["direct engine", "in-process graph",
+             *(f"separate processes (telemetry {p or 'off'})" for p in periods),
+             "2-process round trips"]
+    rates: dict[str, float] = {}
+    for name in names:
+        if name not in best:
+            rows.append((name, failures.get(name, "not measured")))
+            continue
+        n, seconds, note = best[name]
+        rates[name] = n / seconds
+        unit = "round trips" if "round" in name else "events"
+        rows.append((name, f"{n:>9,} {unit} in {seconds:7.3f} s = {rates[name]:>9,.0f} /s"
+                           + (f" ({note})" if note and "round" not in name else "")))
+    direct = rates.get("direct engine", 0.0)
+    in_rate = rates.get("in-process graph", 0.0)
+    proc_rate = rates.get(f"separate processes (telemetry {tel or 'off'})", 0.0)
+    rtt_rate = rates.get("2-process round trips", 0.0)
+    print(f"best of {args.repeat} interleaved rounds:")
+    width = max(len(n) for n, _ in rows)
+    for name, text in rows:
+        print(f"{name:<{width}}  {text}")
+    if proc_rate and in_rate:
+        print(f"ratio in-process / separate processes: {in_rate / proc_rate:.1f}x; "
+              f"direct / separate processes: {direct / proc_rate:,.0f}x")
+    if proc_rate and rtt_rate:
+        hop_us = 1e6 / rtt_rate / 2
+        hops = 4 + 2 * fraction
+        event_us = 1e6 / proc_rate
+        floor_us = hops * hop_us
+        print(f"\nwhere an event's time goes (separate processes, {event_us:.0f} us/event):")
+        print(f"  sequential cross-process hops per event: 4 (X2, grant, uplink, relay) + 2 "
+              f"(poll, BSR) on the {100 * fraction:.0f} % of events that poll = {hops:.2f}")
+        print(f"  one hop (half a measured round trip): {hop_us:.0f} us -> {floor_us:.0f} us "
+              f"per event in hops = {100 * floor_us / event_us:.0f} % of the event; "
+              f"the protocol's ceiling {1e6 / floor_us:,.0f} events/s")
+        print(f"  the rest, {max(0.0, event_us - floor_us):.0f} us: the nodes' own work on "
+              f"the chain and the {per_event - hops:.1f} other messages per event (of "
+              f"{per_event:.1f}: /clock, telemetry, frame metrics, polls of other UEs); in one "
+              "process an event costs "
+              + (f"{1e6 / in_rate:.0f} us in all" if in_rate else "?"))
+        if cpu is not None:
+            nodes, wall = cpu
+            total = sum(nodes.values())
+            ues = [v for k, v in nodes.items() if k.startswith("ue_")]
+            print(f"  CPU of the node processes while the graph runs: {1e6 * total:.0f} us per "
+                  f"event in all (BS {1e6 * nodes.get('bs', 0):.0f}, UAV "
+                  f"{1e6 * nodes.get('uav', 0):.0f}, each UE {1e6 * sum(ues) / len(ues):.0f} "
+                  f"on average) over {1e6 * wall:.0f} us of wall time: "
+                  f"{total / wall:.2f} of the {os.cpu_count()} cores busy")
+        print(f"  3 000 events/s needs <= {1e6 / 3000 / hop_us:.1f} hops per event at this "
+              f"hop latency, and <= {1e6 / 3000 / (os.cpu_count() or 1):.0f} us of node CPU "
+              "per event on these cores")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

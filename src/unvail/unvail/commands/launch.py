@@ -1,0 +1,67 @@
+"""``unvail launch``: every node in its own OS process (the executables ``ros2 run`` starts)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..system.launch import LaunchOptions, launch
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=None,
+                   help="ROS parameter file of the scenario (default: config/paper.yaml)")
+    p.add_argument("--runs", type=int, default=None, help="number of runs (default: config)")
+    p.add_argument("--frames", type=int, default=None, help="frames per run (default: config)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: config)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="the BS writes frames.csv and summary.json here; node logs in "
+                        "OUT/logs")
+    p.add_argument("--bag", type=Path, default=None,
+                   help="start the recorder node too, recording a rosbag2/MCAP bag here")
+    p.add_argument("--respawn", action="store_true",
+                   help="restart a UE, UAV or recorder process that dies, at once, with the "
+                        "same arguments (a recorder into BAG_1, BAG_2, ...)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of the nodes (default: one no process here uses)")
+    p.add_argument("--policy", default=None, help="the UAV's policy (default: config)")
+    p.add_argument("--model", default=None, help="checkpoint folder for --policy bc")
+    p.add_argument("--telemetry-period", type=int, default=None,
+                   help="poses and battery every N events, 0: off (default: config, else 10)")
+    p.add_argument("--response-timeout", type=float, default=None,
+                   help="BS parameter response_timeout: seconds before a silent node counts "
+                        "as gone")
+    p.add_argument("--rejoin-timeout", type=float, default=None,
+                   help="BS parameter rejoin_timeout: seconds the BS waits for a node to "
+                        "come back")
+    p.add_argument("--resume", action="store_true",
+                   help="BS parameter resume: continue after the last completed run in OUT")
+    p.add_argument("--discovery-timeout", type=float, default=None,
+                   help="BS parameter discovery_timeout: seconds to wait for every node")
+    p.add_argument("--install-base", type=Path, default=None,
+                   help="a colcon install of this project to take the executables from "
+                        "(default: build the checkout's src/ once into ~/.cache/unvail)")
+    p.add_argument("--grace", type=float, default=10.0,
+                   help="seconds a node gets to exit after SIGINT before SIGKILL")
+    p.add_argument("--quiet", action="store_true", help="no line per frame")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..experiments.scenarios import default_config
+
+    bs: dict[str, str] = {}
+    for name in ("response_timeout", "rejoin_timeout", "discovery_timeout"):
+        value = getattr(args, name)
+        if value is not None:
+            bs[name] = str(value)
+    if args.resume:
+        bs["resume"] = "true"
+    options = LaunchOptions(
+        config=args.config or default_config(), out=args.out, runs=args.runs,
+        frames=args.frames, seed=args.seed, bag=args.bag, respawn=args.respawn,
+        domain_id=args.domain_id, telemetry_period=args.telemetry_period, policy=args.policy,
+        model=args.model, bs_parameters=bs, install_base=args.install_base, grace=args.grace,
+        progress=not args.quiet)
+    return launch(options).exit_code

@@ -1,0 +1,75 @@
+"""``unvail train-grid``: one learner for every load (``unvail.experiments.generalist``).
+
+    unvail train-grid --config config/paper.yaml --load 0.5:1.5 --runs 50 --frames 2 \\
+        --out runs/generalist
+
+Expert demonstrations and DAgger rounds drawn across loads and rate permutations (of the
+configured rates and the new-rates vectors), in the direct engine; writes a checkpoint like
+``unvail train --dagger`` does (plus ``generalist.json``), for ``unvail sweep`` and
+``unvail evaluate``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from unvail_model.errors import UnvailError
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=None,
+                   help="scenario parameter file (default: config/paper.yaml)")
+    p.add_argument("--load", default="0.5:1.5", metavar="LOW:HIGH",
+                   help="range of the load drawn per run (default 0.5:1.5)")
+    p.add_argument("--permutations", type=int, default=0, metavar="P",
+                   help="fixed permutations of the configured rates added to the vectors "
+                        "drawn from (default 0: every run permutes its vector anyway)")
+    p.add_argument("--no-new-rates", action="store_true",
+                   help="draw from the configured rates only, not the new-rates vectors")
+    p.add_argument("--runs", type=int, default=50, help="expert runs (default 50)")
+    p.add_argument("--frames", type=int, default=2, help="frames per expert run (default 2)")
+    p.add_argument("--test-runs", type=int, default=2, help="test runs (default 2)")
+    p.add_argument("--epochs", type=int, default=40, help="behavioural-cloning epochs")
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--dagger", type=int, default=4, metavar="N", help="DAgger rounds (4)")
+    p.add_argument("--dagger-runs", type=int, default=50, help="learner runs per round (50)")
+    p.add_argument("--dagger-frames", type=int, default=2, help="frames per learner run (2)")
+    p.add_argument("--dagger-epochs", type=int, default=5, help="epochs per retraining (5)")
+    p.add_argument("--dagger-augment", type=int, default=1,
+                   help="perturbed, expert-labelled copies per visited state (1)")
+    p.add_argument("--out", type=Path, required=True, help="checkpoint folder to write")
+    p.add_argument("--force", action="store_true", help="overwrite a checkpoint in --out")
+
+
+def run(args: argparse.Namespace) -> int:
+    from unvail_model.config import scenario_from_file
+
+    from ..experiments.generalist import ScenarioDistribution, train_generalist
+    from ..experiments.scenarios import default_config
+    from ..experiments.sweep import new_rates_vectors, rate_vectors
+
+    if (args.out / "config.json").exists() and not args.force:
+        raise UnvailError(f"{args.out} already holds a checkpoint (config.json); pass --force "
+                          "to overwrite it, or choose another --out")
+    try:
+        low, high = (float(x) for x in args.load.split(":"))
+    except ValueError as err:
+        raise UnvailError(f"--load {args.load!r}: give LOW:HIGH, as 0.5:1.5") from err
+    config = args.config or default_config()
+    base = scenario_from_file(config)
+    extra = [] if args.no_new_rates else new_rates_vectors(Path(config))
+    dist = ScenarioDistribution(base, tuple(rate_vectors(base, args.permutations, extra=extra)),
+                                low, high)
+    info = train_generalist(dist, args.out, train_runs=args.runs, frames=args.frames,
+                            test_runs=args.test_runs, epochs=args.epochs, seed=args.seed,
+                            dagger_rounds=args.dagger, dagger_runs=args.dagger_runs,
+                            dagger_frames=args.dagger_frames, dagger_epochs=args.dagger_epochs,
+                            dagger_augment=args.dagger_augment, log=print)
+    agreement = info.get("final_agreement")
+    print(f"wrote checkpoint {args.out} ({info['demonstrations']} demonstrations, "
+          f"{info['seconds']:.0f} s; final closed-loop agreement on fresh runs "
+          + ("n/a" if agreement is None else f"{100 * agreement:.2f} %") + ")")
+    return 0

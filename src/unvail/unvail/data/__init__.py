@@ -1,0 +1,1 @@
+"""Data: bags -> behavioural-cloning samples (``convert``) and their labels (``labels``)."""

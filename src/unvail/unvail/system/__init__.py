@@ -1,0 +1,1 @@
+"""Operating the graph as a ROS system: separate processes, supervision, colcon builds."""

@@ -1,0 +1,679 @@
+"""``unvail launch``: the graph as separate OS processes, one per node, from one command.
+
+Every node runs the colcon-built executable ``ros2 run`` would start
+(``<install>/<pkg>/lib/<pkg>/<exe>``, see ``unvail.system.colcon``): the UEs, the UAV, the BS
+and, with a bag, the recorder. ``launch`` (the ROS 2 launch system) is not installable here;
+this module is the launcher, and it adds what a plain ``&`` loop lacks:
+
+- isolation: ``ROS_DOMAIN_ID`` (a domain no process on this host uses, or the one asked for)
+  and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, as the tests set them;
+- progress: one line per finished frame, read from the BS's ``frames.csv`` as it grows;
+- signals: SIGINT or SIGTERM goes to the BS first (it finishes the current event and writes
+  ``summary.json``), then the other nodes are stopped; a second signal sends SIGTERM to every
+  node, a third SIGKILL. The exit code is the BS's (128 + N if it died of signal N);
+- no leftovers: each node is the leader of its own process group, and a group still alive
+  after a grace period is killed with SIGKILL; the nodes get SIGTERM if the launcher itself
+  dies (``PR_SET_PDEATHSIG``); Fast DDS shared-memory files that the nodes created and left
+  behind (a node killed with SIGKILL cannot remove them) are removed at the end, the ones
+  still locked by a live process are kept (the rule of ``fastdds shm clean``);
+- respawn: a UE, UAV or recorder that dies is started again at once with the same arguments
+  (the recorder into a new bag, ``<bag>_1``, ``<bag>_2``, ..., after its torn bag is
+  recovered in place), so that the BS, waiting for the node to rejoin, can re-run the
+  interrupted run (the BS's side: parameters ``response_timeout``, ``rejoin_timeout``).
+
+Each node's output goes to ``<out>/logs/<node>.log``; a node that fails has its last lines
+printed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import ctypes
+import io
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from unvail_model.config import ScenarioConfig, scenario_from_file
+from unvail_model.errors import UnvailError
+
+from .colcon import cached_install, executable, find_sourced, install_env
+
+__all__ = [
+    "LaunchError",
+    "LaunchOptions",
+    "LaunchResult",
+    "NodeProcess",
+    "launch",
+    "free_domain_id",
+    "domain_in_use",
+    "shm_files",
+    "clean_shm",
+    "shm_leftovers",
+    "shm_files_of",
+    "node_commands",
+]
+
+#: Seconds a node gets to exit after SIGINT (the recorder: to close its bag) before SIGKILL.
+GRACE_S = 10.0
+_POLL_S = 0.05
+#: A node that dies this soon after its start, ``RESPAWN_LIMIT`` times in a row, is not
+#: restarted again (it fails on its own: a bad parameter, an existing bag path).
+QUICK_DEATH_S = 5.0
+RESPAWN_LIMIT = 3
+_LOG_TAIL_LINES = 25
+#: Fast DDS: ports of domain d are 7400 + 250 d + offset, offset < 250 (RTPS well-known ports).
+_PORT_BASE, _DOMAIN_GAIN = 7400, 250
+#: Domains a free one is drawn from (ROS 2 advises 0..101; 0 is everyone's default).
+_FREE_DOMAINS = range(1, 102)
+_SHM_DIR = Path("/dev/shm")
+
+
+class LaunchError(UnvailError):
+    """The separate-process graph cannot be started (bad option, no executables, no free
+    domain)."""
+
+
+@dataclass
+class LaunchOptions:
+    """What ``unvail launch`` starts. ``None`` keeps the parameter file's value."""
+
+    config: Path
+    out: Path
+    runs: int | None = None
+    frames: int | None = None
+    seed: int | None = None
+    bag: Path | None = None
+    respawn: bool = False
+    domain_id: int | None = None
+    telemetry_period: int | None = None
+    policy: str | None = None
+    model: str | None = None
+    #: BS parameters passed through as ``-p name:=value`` (response_timeout, rejoin_timeout,
+    #: resume, discovery_timeout, ...).
+    bs_parameters: dict[str, str] = field(default_factory=dict)
+    install_base: Path | None = None
+    grace: float = GRACE_S
+    progress: bool = True
+
+
+@dataclass
+class LaunchResult:
+    """How a launch ended."""
+
+    exit_code: int
+    bs_code: int | None
+    domain_id: int
+    frames: int = 0
+    interrupted: bool = False
+    deaths: list[str] = field(default_factory=list)
+    respawns: int = 0
+    bags: list[Path] = field(default_factory=list)
+    shm_removed: int = 0
+    pids: dict[str, int] = field(default_factory=dict)
+
+
+# -- isolation ------------------------------------------------------------------------------------
+
+def _bound_udp_ports() -> set[int]:
+    ports: set[int] = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        with contextlib.suppress(OSError):
+            for line in Path(table).read_text().splitlines()[1:]:
+                local = line.split()[1]
+                ports.add(int(local.rsplit(":", 1)[1], 16))
+    return ports
+
+
+def domain_in_use(domain_id: int, ports: set[int] | None = None) -> bool:
+    """Whether a DDS participant on this host has a UDP port of ``domain_id`` open."""
+    first = _PORT_BASE + _DOMAIN_GAIN * domain_id
+    bound = _bound_udp_ports() if ports is None else ports
+    return any(first <= p < first + _DOMAIN_GAIN for p in bound)
+
+
+def free_domain_id(rng: random.Random | None = None) -> int:
+    """A domain id in 1..101 that no process on this host uses (scanned from a random start,
+    so two launches at once rarely pick the same)."""
+    ports = _bound_udp_ports()
+    ids = list(_FREE_DOMAINS)
+    start = (rng or random.Random()).randrange(len(ids))
+    for domain_id in ids[start:] + ids[:start]:
+        if not domain_in_use(domain_id, ports):
+            return domain_id
+    raise LaunchError(f"every ROS domain id in {ids[0]}..{ids[-1]} is in use on this host; "
+                      "give one with --domain-id")
+
+
+# -- Fast DDS shared memory -----------------------------------------------------------------------
+
+def shm_files(directory: Path = _SHM_DIR) -> set[str]:
+    """Names of the Fast DDS shared-memory files in ``directory``."""
+    try:
+        return {n for n in os.listdir(directory) if "fastrtps_" in n}
+    except OSError:
+        return set()
+
+
+def _locked(path: Path) -> bool:
+    import fcntl
+
+    try:
+        with open(path, "ab") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return True
+            fcntl.flock(f, fcntl.LOCK_UN)
+            return False
+    except OSError:
+        return True  # cannot tell: keep it
+
+
+def _mapped(directory: Path, pids: Sequence[int] | None = None) -> set[str]:
+    """Names of files in ``directory`` that a live process (of ``pids``, default any) has
+    mapped (``/proc/<pid>/maps``)."""
+    prefix = f"{directory}/"
+    out: set[str] = set()
+    files = (Path("/proc").glob("[0-9]*/maps") if pids is None
+             else [Path(f"/proc/{pid}/maps") for pid in pids])
+    for maps in files:
+        try:
+            text = maps.read_text(errors="replace")
+        except OSError:  # gone, or not ours
+            continue
+        for line in text.splitlines():
+            i = line.find(prefix)
+            if i >= 0:
+                out.add(line[i + len(prefix):].split(" ")[0])
+    return out
+
+
+def shm_files_of(pids: Sequence[int], directory: Path = _SHM_DIR) -> set[str]:
+    """The Fast DDS shared-memory files the processes ``pids`` use now (mapped, and the lock
+    files beside them)."""
+    mapped = {n for n in _mapped(directory, pids) if "fastrtps_" in n}
+    return mapped | {f"{n}{s}" for n in mapped for s in ("_el", "_sl")
+                     if (directory / f"{n}{s}").exists()}
+
+
+def shm_leftovers(before: set[str], directory: Path = _SHM_DIR,
+                  among: set[str] | None = None) -> list[str]:
+    """Fast DDS shared-memory files created since ``before`` (a ``shm_files`` listing) that
+    no live process uses: not mapped by any process, and (a lock file) not locked.
+
+    Fast DDS keeps a segment ``fastrtps_<id>`` and a port ``fastrtps_port<N>`` (with its
+    ``sem.fastrtps_port<N>_mutex``) mapped while a participant uses them, and a lock file
+    ``<name>_el``/``_sl`` locked. A participant killed with SIGKILL leaves all of them; one
+    that exits cleanly still leaves some port files (Fast DDS 2.14 removes only their lock
+    file), which ``fastdds shm clean`` does not see because it looks at lock files only.
+    ``among``: consider only these names (e.g. ``shm_files_of`` the nodes of one launch).
+    """
+    new = shm_files(directory) - before
+    if among is not None:
+        new &= among
+    if not new:
+        return []
+    mapped = _mapped(directory)
+    out = []
+    for name in sorted(new):
+        if name in mapped:
+            continue
+        if name.endswith(("_el", "_sl")):
+            if name[:-3] in mapped or _locked(directory / name):
+                continue
+        elif any((directory / f"{name}{s}").exists() and _locked(directory / f"{name}{s}")
+                 for s in ("_el", "_sl")):
+            continue
+        out.append(name)
+    return out
+
+
+def clean_shm(before: set[str], directory: Path = _SHM_DIR) -> int:
+    """Remove ``shm_leftovers(before)``; returns how many files were removed."""
+    removed = 0
+    for name in shm_leftovers(before, directory):
+        with contextlib.suppress(FileNotFoundError):
+            (directory / name).unlink()
+            removed += 1
+    return removed
+
+
+# -- the nodes ------------------------------------------------------------------------------------
+
+def _ros_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
+                  executables: dict[str, Path]) -> dict[str, list[str]]:
+    """The command line of every node, keyed by node name (``ue_0`` .. , ``uav``, ``bs``,
+    ``recorder``): the executable, the parameter file, the overrides."""
+    common = ["--ros-args", "--params-file", str(options.config)]
+    for name, value in (("runs", options.runs), ("frames", options.frames),
+                        ("seed", options.seed)):
+        if value is not None:
+            common += ["-p", f"{name}:={value}"]
+    telemetry = ([] if options.telemetry_period is None
+                 else ["-p", f"telemetry_period:={options.telemetry_period}"])
+    commands: dict[str, list[str]] = {}
+    for i in range(scenario.ue_count):
+        commands[f"ue_{i}"] = [str(executables["ue_node"]), *common, "-p", f"ue_id:={i}",
+                               "-r", f"__node:=ue_{i}"]
+    uav = [str(executables["uav_node"]), *common, *telemetry, "-r", "__node:=uav"]
+    if options.policy is not None:
+        uav += ["-p", f"policy:={options.policy}"]
+    if options.model is not None:
+        uav += ["-p", f"model_path:={options.model}"]
+    commands["uav"] = uav
+    bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
+          "-p", f"output_dir:={options.out}",
+          "-p", f"extra_subscribers:={1 if options.bag is not None else 0}"]
+    for name, setting in options.bs_parameters.items():
+        bs += ["-p", f"{name}:={_ros_value(setting)}"]
+    commands["bs"] = bs
+    if options.bag is not None:
+        commands["recorder"] = [str(executables["recorder_node"]), *common,
+                                "-r", "__node:=recorder", "-p", f"bag_path:={options.bag}"]
+    return commands
+
+
+def _pdeathsig() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that asks the kernel to SIGTERM the child when the launcher dies."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+    prctl = libc.prctl
+
+    def preexec() -> None:
+        prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+
+    return preexec
+
+
+class NodeProcess:
+    """One node's OS process (the leader of its own process group), its log and restarts."""
+
+    def __init__(self, name: str, command: list[str], env: dict[str, str], log: Path) -> None:
+        self.name, self.command, self.env, self.log = name, command, env, log
+        self.popen: subprocess.Popen[bytes] | None = None
+        self.starts = 0
+        self.stopping = False
+        self.started_at = 0.0
+        self.quick_deaths = 0  # deaths in a row within QUICK_DEATH_S of a start
+
+    def start(self) -> int:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with self.log.open("ab") as out:
+            if self.starts:
+                out.write(f"\n--- restarted by unvail launch ({self.starts}) ---\n".encode())
+                out.flush()
+            self.popen = subprocess.Popen(
+                self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=out,
+                stderr=subprocess.STDOUT, process_group=0, preexec_fn=_pdeathsig())
+        self.starts += 1
+        self.stopping = False
+        self.started_at = time.monotonic()
+        return self.popen.pid
+
+    @property
+    def pid(self) -> int:
+        assert self.popen is not None
+        return self.popen.pid
+
+    def poll(self) -> int | None:
+        return None if self.popen is None else self.popen.poll()
+
+    def signal(self, sig: int) -> None:
+        """Send ``sig`` to the node's process group (nothing if it is gone)."""
+        if self.popen is None:
+            return
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.popen.pid, sig)
+
+    def group_alive(self) -> bool:
+        if self.popen is None:
+            return False
+        try:
+            os.killpg(self.popen.pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    def tail(self, lines: int = _LOG_TAIL_LINES) -> str:
+        try:
+            text = self.log.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join(f"  {line}" for line in text[-lines:])
+
+
+def describe_code(code: int | None) -> str:
+    if code is None:
+        return "running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def _stop(nodes: Sequence[NodeProcess], grace: float, sig: int = signal.SIGINT) -> None:
+    """Send ``sig`` to ``nodes`` and wait up to ``grace`` s for their groups to end; SIGKILL
+    what is left."""
+    for n in nodes:
+        if n.poll() is None:
+            n.stopping = True
+            n.signal(sig)
+    deadline = time.monotonic() + grace
+    while time.monotonic() < deadline and any(n.poll() is None for n in nodes):
+        time.sleep(_POLL_S)
+    for n in nodes:
+        if n.poll() is None or n.group_alive():
+            n.signal(signal.SIGKILL)
+    for n in nodes:
+        if n.popen is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                n.popen.wait(timeout=grace)
+
+
+# -- progress -------------------------------------------------------------------------------------
+
+class FramesFollower:
+    """New rows of a growing ``frames.csv`` (only complete lines). A file replaced or
+    truncated (the BS rewrites it without an aborted attempt's rows when it re-runs a run) is
+    read again from its start, and ``replaced`` says so until the next call."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._f: IO[str] | None = None
+        self._header: list[str] | None = None
+        self._partial = ""
+        self._inode: int | None = None
+        self.replaced = False
+
+    def rows(self) -> list[dict[str, str]]:
+        self.replaced = False
+        try:
+            st = self.path.stat()
+        except OSError:
+            return []
+        if self._f is None or st.st_ino != self._inode or st.st_size < self._f.tell():
+            self.replaced = self._f is not None
+            self.close()
+            self._f = self.path.open(encoding="utf-8", newline="")
+            self._inode, self._header, self._partial = st.st_ino, None, ""
+        text = self._partial + self._f.read()
+        lines = text.split("\n")
+        self._partial = lines.pop()
+        out = []
+        for values in csv.reader(io.StringIO("\n".join(lines))):
+            if not values:
+                continue
+            if self._header is None:
+                self._header = values
+                continue
+            out.append(dict(zip(self._header, values, strict=False)))
+        return out
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+def _frame_line(row: dict[str, str], done: int, total: int, elapsed: float) -> str:
+    def g(key: str, fmt: str = "{}") -> str:
+        value = row.get(key, "?")
+        try:
+            return fmt.format(float(value))
+        except ValueError:
+            return value
+
+    return (f"run {row.get('run', '?')} frame {row.get('frame', '?')}: "
+            f"{row.get('events', '?')} events, delivered {row.get('delivered', '?')}, "
+            f"dropped {row.get('dropped', '?')}, EDT {g('edt', '{:.2f}')}, "
+            f"battery {g('battery', '{:.0f}')}  [{done}/{total} frames, {elapsed:.1f} s]")
+
+
+# -- the launcher ---------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _signals(handler: Callable[[int, object], None]) -> Iterator[None]:
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):  # not the main thread
+            old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _check_parameter_file(path: Path, overrides: dict[str, Any]) -> ScenarioConfig:
+    """The scenario of ``path`` with the overrides. ``scenario_from_file`` checks the whole
+    file first (``unvail_model.config.check_parameter_file``): an unknown parameter or a wrong
+    type in any section of the graph's nodes is refused here, before a node starts."""
+    if not path.is_file():
+        raise LaunchError(f"parameter file {path} does not exist")
+    return scenario_from_file(path, **overrides)
+
+
+def _executables(options: LaunchOptions, log: Callable[[str], None]) -> tuple[
+        dict[str, Path], dict[str, str]]:
+    """The node executables and the environment they run in (see module docstring)."""
+    from .colcon import EXECUTABLES, SOURCE_ROOT
+
+    if options.install_base is not None:
+        install = options.install_base
+        return ({name: executable(install, name) for name in EXECUTABLES},
+                install_env(install))
+    if (SOURCE_ROOT / "unvail_bs" / "package.xml").is_file():
+        install = cached_install(SOURCE_ROOT)
+        return ({name: executable(install, name) for name in EXECUTABLES},
+                install_env(install))
+    sourced = find_sourced()
+    if sourced is None:
+        raise LaunchError("no colcon install of the nodes found: build one with `colcon build "
+                          "--base-paths src` and give it with --install-base, or source its "
+                          "install/setup.bash")
+    return sourced, dict(os.environ)
+
+
+def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) -> LaunchResult:
+    """Run the separate-process graph until the BS exits or a signal stops it."""
+    say = log or (lambda line: print(line, flush=True))
+    overrides = {k: v for k, v in (("runs", options.runs), ("frames", options.frames),
+                                   ("seed", options.seed)) if v is not None}
+    scenario = _check_parameter_file(options.config, overrides)
+    options.config = options.config.resolve()
+    options.out = options.out.resolve()
+    if options.bag is not None:
+        options.bag = options.bag.resolve()
+        if options.bag.exists():
+            raise LaunchError(f"bag {options.bag} exists; give a new path (bags are never "
+                              "overwritten)")
+    for name, value in (("runs", options.runs), ("frames", options.frames)):
+        if value is not None and value < 1:
+            raise LaunchError(f"--{name} {value} is invalid: allowed >= 1")
+    if options.domain_id is not None and not 0 <= options.domain_id <= 232:
+        raise LaunchError(f"--domain-id {options.domain_id} is invalid: allowed 0..232")
+    executables, env = _executables(options, say)
+    domain_id = options.domain_id if options.domain_id is not None else free_domain_id()
+    env = {**env, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "PYTHONUNBUFFERED": "1"}
+    env.pop("ROS_STATIC_PEERS", None)
+    options.out.mkdir(parents=True, exist_ok=True)
+    frames_csv = options.out / "frames.csv"
+    if frames_csv.exists() and "resume" not in options.bs_parameters:
+        frames_csv.unlink()  # a stale file would be shown as progress until the BS replaces it
+    logs = options.out / "logs"
+    commands = node_commands(options, scenario, executables)
+    nodes = {name: NodeProcess(name, cmd, env, logs / f"{name}.log")
+             for name, cmd in commands.items()}
+    bs = nodes["bs"]
+    others = [n for n in nodes.values() if n.name not in ("bs", "recorder")]
+    recorder = nodes.get("recorder")
+    result = LaunchResult(exit_code=0, bs_code=None, domain_id=domain_id)
+    if options.bag is not None:
+        result.bags.append(options.bag)
+    signals: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        signals.append(signum)
+
+    shm_before = shm_files()
+    follower = FramesFollower(frames_csv)
+    total = scenario.runs * scenario.frames
+    start = time.monotonic()
+    handled = 0
+    with _signals(on_signal):
+        try:
+            for n in [*others, *([recorder] if recorder else []), bs]:
+                result.pids[n.name] = n.start()
+            say(f"launched {len(nodes)} node processes on ROS_DOMAIN_ID={domain_id} "
+                f"(LOCALHOST discovery): " + ", ".join(f"{k} pid {v}"
+                                                       for k, v in result.pids.items()))
+            say(f"logs in {logs}; frames in {frames_csv}")
+            while bs.poll() is None:
+                if len(signals) > handled:
+                    handled = _escalate(len(signals), handled, bs, nodes, say)
+                    result.interrupted = True
+                _progress(follower, result, options.progress, total, start, say)
+                for n in nodes.values():
+                    if n is bs or n.stopping or n.poll() is None:
+                        continue
+                    _on_death(n, options, scenario, result, say)
+                time.sleep(_POLL_S)
+            result.bs_code = bs.poll()
+            _progress(follower, result, options.progress, total, start, say)
+        finally:
+            follower.close()
+            forced = len(signals) > 2
+            grace = 0.0 if forced else options.grace
+            sig = signal.SIGKILL if forced else signal.SIGINT
+            if bs.poll() is None:  # the loop was left by an exception
+                _stop([bs], grace, sig)
+            _stop(others, grace, sig)
+            if recorder is not None:  # last: it may still take the nodes' last messages
+                _stop([recorder], grace, sig)
+            if recorder is not None and result.bags and result.bags[-1].is_dir() and \
+                    not (result.bags[-1] / "metadata.yaml").exists():
+                say(f"recorder ended with {describe_code(recorder.poll())} without closing "
+                    f"its bag {result.bags[-1]}")
+                _recover_quietly(result.bags[-1], scenario, say)
+            result.shm_removed = clean_shm(shm_before)
+    code = result.bs_code
+    result.exit_code = 128 - code if code is not None and code < 0 else (code or 0)
+    if code not in (0, None) and not (result.interrupted and code in (130, -signal.SIGINT)):
+        say(f"bs ended with {describe_code(code)}; last lines of {bs.log}:\n{bs.tail()}")
+    say(f"bs ended with {describe_code(code)} after {result.frames} of {total} frames "
+        f"({time.monotonic() - start:.1f} s)"
+        + (f"; removed {result.shm_removed} Fast DDS shared-memory files the nodes left"
+           if result.shm_removed else ""))
+    return result
+
+
+def _progress(follower: FramesFollower, result: LaunchResult, enabled: bool, total: int,
+              start: float, say: Callable[[str], None]) -> None:
+    """One line per new row of frames.csv; a rewritten file (a run is re-run) is announced,
+    and its rows at that moment (the finished frames the BS kept) are counted, not shown."""
+    rows = follower.rows()
+    if follower.replaced:
+        result.frames = len(rows)
+        say(f"frames.csv rewritten by the BS (a run is re-run from its first event); "
+            f"{len(rows)} finished frames kept")
+        return
+    for row in rows:
+        result.frames += 1
+        if enabled:
+            say(_frame_line(row, result.frames, total, time.monotonic() - start))
+
+
+def _escalate(count: int, handled: int, bs: NodeProcess, nodes: dict[str, NodeProcess],
+              say: Callable[[str], None]) -> int:
+    """React to the ``count``-th launcher signal: 1 stops the BS (after its current event),
+    2 sends SIGTERM to every node, 3 or more SIGKILL."""
+    if count == 1:
+        say("stopping: the BS finishes the current event and writes summary.json "
+            "(signal again to force)")
+        bs.stopping = True
+        bs.signal(signal.SIGINT)
+    elif count == 2:
+        say("stopping every node with SIGTERM (signal again to kill)")
+        for n in nodes.values():
+            n.stopping = True
+            n.signal(signal.SIGTERM)
+    else:
+        say("killing every node (SIGKILL)")
+        for n in nodes.values():
+            n.stopping = True
+            n.signal(signal.SIGKILL)
+    return count
+
+
+def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfig,
+              result: LaunchResult, say: Callable[[str], None]) -> None:
+    """A node other than the BS ended on its own: report it and, with ``respawn``, start it
+    again (a recorder into a new bag, its torn bag recovered first)."""
+    code = node.poll()
+    what = f"{node.name} (pid {node.pid}) ended with {describe_code(code)}"
+    result.deaths.append(what)
+    if not options.respawn:
+        node.stopping = True  # reported once; the BS decides what happens to the run
+        say(f"{what}; not restarted (no --respawn); last lines of {node.log}:\n{node.tail(8)}")
+        return
+    node.signal(signal.SIGKILL)  # anything the node left in its group
+    quick = time.monotonic() - node.started_at < QUICK_DEATH_S
+    node.quick_deaths = node.quick_deaths + 1 if quick else 0
+    if node.quick_deaths >= RESPAWN_LIMIT:
+        node.stopping = True
+        say(f"{what}; it died {node.quick_deaths} times within {QUICK_DEATH_S:.0f} s of its "
+            f"start: not restarted again; last lines of {node.log}:\n{node.tail(8)}")
+        return
+    torn = None
+    if node.name == "recorder" and result.bags[-1].exists():  # else: it died before creating it
+        torn = result.bags[-1]
+        k = len(result.bags)
+        while Path(f"{options.bag}_{k}").exists():
+            k += 1
+        new_bag = Path(f"{options.bag}_{k}")
+        node.command = [*node.command[:-1], f"bag_path:={new_bag}"]
+        result.bags.append(new_bag)
+    pid = node.start()
+    result.respawns += 1
+    result.pids[node.name] = pid
+    say(f"{what}; restarted as pid {pid}" + (f", recording into {result.bags[-1]}"
+                                             if node.name == "recorder" else ""))
+    if torn is not None and not (torn / "metadata.yaml").exists():
+        _recover_quietly(torn, scenario, say)  # after the restart: the BS waits meanwhile
+
+
+def _recover_quietly(bag: Path, scenario: ScenarioConfig, say: Callable[[str], None]) -> None:
+    """Recover the bag of a recorder that died, with the scenario the recorder stored (a torn
+    bag has no custom_data: rosbag2 writes it on closing)."""
+    from ..bags.files import bag_custom_data
+    from ..bags.recover import recover_bag
+
+    try:
+        report = recover_bag(bag, custom_data=bag_custom_data(scenario, engine="graph"))
+        say(f"recovered the torn bag {bag}: {report.summary_line()}")
+    except UnvailError as err:
+        say(f"could not recover the torn bag {bag}: {err}")

@@ -1,0 +1,267 @@
+"""How the BS notices a node that died or stopped answering, holds the graph, and recovers.
+
+The lockstep graph stops as soon as one node stops answering; nothing in the protocol itself
+would say so. ``FaultWatch`` watches three things, none of them per event:
+
+- **DDS liveliness** of the writers the BS reads: each UE's ``/ue_<i>/bsr`` and the UAV's
+  ``/uav/relay`` (``unvail_ros.qos``: automatic liveliness, lease ``LIVELINESS_LEASE_S``). A
+  process killed (``kill -9``) or stopped (``kill -STOP``: every thread, DDS's too) loses it
+  within about a lease; it comes back when the process continues or a new one starts.
+- **Matches**: a *new* writer of one of these topics during a run is a restarted node (the
+  match always comes before its first message, so no answer of it is taken for the old one's).
+- **A wall-clock bound on the lockstep wait**: a steady timer looks every ``TICK_S`` at the
+  event the BS is in and what it still waits for; after ``response_timeout`` seconds without
+  progress it logs the node it waits for, with run, frame and event.
+- A **recorder** (``extra_subscribers``) only reads, so it carries its liveliness on a writer
+  of its own that never publishes (``/recorder/alive``). The BS watches it once it has seen
+  one; a recorder that does not have it (a foreign subscriber) is not watched. Reliable
+  acknowledgements were tried and do not work for this: Fast DDS readers acknowledge in
+  answer to heartbeats, a few per second, so "everything acknowledged" is rarely true even of
+  a healthy recorder.
+
+A lost node **holds** the graph: the BS drops whatever the protocol topics still bring (a node
+that was stopped answers late; a restarted one acts on the transient-local history it is
+handed) and waits up to ``rejoin_timeout`` seconds for every node to be alive and matched again
+and the graph to be quiet for ``SETTLE_S``. Then it **re-runs** the interrupted run from its
+first event: every UE and the UAV rebuild their state for the run from the seed at its first
+event, so the run's frames equal an undisturbed run's. If nothing comes back in time, the run
+ends ``node_lost`` and the BS exits with ``EXIT_NODE_LOST``. A stall with every node alive
+(a node that answers very late) is not a loss: the late answer continues the run; the BS gives
+up after ``response_timeout + rejoin_timeout`` without an answer.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+
+from unvail_model.summary import Failure
+from unvail_ros import topics
+
+if TYPE_CHECKING:
+    from .bs_node import BsNode
+
+__all__ = ["FaultWatch", "Peer", "EXIT_NOT_READY", "EXIT_NODE_LOST", "TICK_S", "SETTLE_S",
+           "REJOIN_SETTLE_S"]
+
+#: Exit code of a BS whose graph never became ready (``discovery_timeout``).
+EXIT_NOT_READY = 3
+#: Exit code of a BS that lost a node mid-run that did not come back (``rejoin_timeout``).
+EXIT_NODE_LOST = 4
+#: Seconds between two looks of the watch (steady clock).
+TICK_S = 0.1
+#: Seconds without any protocol message the graph must be quiet before a run is re-run.
+SETTLE_S = 0.5
+#: Seconds a node that was restarted (a new process) must have been there before the re-run.
+#: Fast DDS participants discover a new one at different times: measured here, the UAV's
+#: grant writer matched a restarted UE's reader up to 2.7 s after the BS saw the UE (one
+#: participant announcement period is 3 s). Until every peer has matched it, the new process
+#: may still be handed its predecessor's transient-local history (grants of the aborted
+#: attempt), and a re-run started earlier could take them for its own.
+REJOIN_SETTLE_S = 4.0
+
+
+class Peer:
+    """A node the BS depends on, as far as DDS tells: its liveliness and whether it was lost."""
+
+    __slots__ = ("key", "name", "topic", "alive", "not_alive", "lost_at", "cause", "seen")
+
+    def __init__(self, key: str, name: str, topic: str) -> None:
+        self.key, self.name, self.topic = key, name, topic
+        self.alive = 0           # alive writers of ``topic`` (liveliness events)
+        self.not_alive = 0       # writers whose lease lapsed (a dead one stays until removed)
+        self.lost_at: float | None = None   # when it was lost (monotonic), while it is
+        self.cause = ""
+        self.seen = False        # whether a writer of ``topic`` was ever alive
+
+
+class FaultWatch:
+    """The BS's fault detection and recovery (see the module docstring). Created by the BS
+    before its protocol endpoints, which take ``subscription_events`` / ``publisher_events``."""
+
+    def __init__(self, bs: BsNode, *, response_timeout: float, rejoin_timeout: float) -> None:
+        self.bs = bs
+        self.response_timeout = response_timeout
+        self.rejoin_timeout = rejoin_timeout
+        n = bs.n
+        self.peers: dict[str, Peer] = {f"ue_{i}": Peer(f"ue_{i}", f"UE {i}", topics.bsr_topic(i))
+                                       for i in range(n)}
+        self.peers["uav"] = Peer("uav", "the UAV", topics.RELAY)
+        if bs.extra_subscribers:
+            self.peers["recorder"] = Peer("recorder", "the recorder", topics.RECORDER_ALIVE)
+        self.running = False
+        self.held = False
+        self.failure: Failure | None = None
+        self._hold: tuple[Peer, float, tuple[int, int, int, float]] | None = None
+        self._activity_at = 0.0
+        self._snapshot: tuple[Any, ...] = ()
+        self._progress_at = 0.0
+        self._stall_logged = False
+        self._restart_at: float | None = None   # when a restarted node last appeared
+        self._timer: Any = None
+
+    # -- DDS events ----------------------------------------------------------------------------
+    def subscription_events(self, key: str) -> SubscriptionEventCallbacks:
+        """Liveliness and match events of the BS's subscription to ``key``'s writer."""
+        peer = self.peers[key]
+
+        def on_liveliness(status: Any) -> None:
+            peer.alive, peer.not_alive = status.alive_count, status.not_alive_count
+            self.bs.get_logger().info(f"DEBUG liveliness {peer.key} {status.alive_count} {status.not_alive_count} {status.alive_count_change} {status.not_alive_count_change} running={self.running}")
+            peer.seen = peer.seen or status.alive_count > 0
+            # a lease that lapsed, or the last writer gone (a node that exited mid-run)
+            if status.alive_count_change < 0 and (status.not_alive_count_change > 0 or
+                                                  status.alive_count == 0):
+                self.lost(peer, f"lost its DDS liveliness on {peer.topic} (process killed "
+                          "or stopped)")
+            elif status.alive_count_change > 0 and self.held:
+                self.bs.get_logger().info(f"{peer.name} is alive again on {peer.topic}")
+            self._activity_at = time.monotonic()
+
+        def on_matched(status: Any) -> None:
+            # A writer of a node seen before: a new process of it (a first one is no restart).
+            if status.current_count_change > 0 and self.running and peer.seen:
+                self._restart_at = time.monotonic()
+                self.lost(peer, f"restarted: a new process publishes {peer.topic}")
+            self._activity_at = time.monotonic()
+
+        return SubscriptionEventCallbacks(liveliness=on_liveliness, matched=on_matched)
+
+    # -- life cycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """The first run starts: watch from now on."""
+        now = time.monotonic()
+        self.running = True
+        self._progress_at = self._activity_at = now
+        self._timer = self.bs.create_timer(TICK_S, self.tick,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def stop(self) -> None:
+        self.running = False
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def discard(self, data: bytes) -> None:
+        """The protocol callbacks while the graph is held: note the activity, drop it."""
+        self._activity_at = time.monotonic()
+
+    # -- detection -----------------------------------------------------------------------------
+    def awaited(self) -> tuple[str, str]:
+        """``(node key(s), topic(s))`` the lockstep waits for at this moment."""
+        bs = self.bs
+        if bs._waiting > 0:
+            missing = [i for i, ok in enumerate(bs._answered) if not ok]
+            return (", ".join(f"ue_{i}" for i in missing),
+                    ", ".join(topics.bsr_topic(i) for i in missing))
+        return "uav", topics.RELAY
+
+    def where(self) -> str:
+        run, frame, event, _ = self.bs._index
+        return f"run {run} frame {frame} event {event}"
+
+    def _node_names(self, topic: str) -> str:
+        try:
+            infos = self.bs.get_publishers_info_by_topic(topic)
+        except Exception:  # the graph API is informative only
+            return ""
+        names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos})
+        return f" (node {', '.join(names)})" if names else ""
+
+    def lost(self, peer: Peer, cause: str) -> None:
+        """``peer`` died, stopped or restarted: hold the graph (once per fault)."""
+        now = time.monotonic()
+        if peer.lost_at is None:
+            peer.lost_at, peer.cause = now, cause
+        if not self.running:
+            return
+        if self.held:
+            self.bs.get_logger().warning(f"{peer.name} {cause} (the graph is held)")
+            return
+        self.held = True
+        self._hold = (peer, now, self.bs._index)
+        self.bs._hold_graph(self.discard)
+        key, topic = self.awaited()
+        self.bs.get_logger().error(
+            f"{self.where()}: {peer.name}{self._node_names(peer.topic)} {cause}; the BS was "
+            f"waiting for {key} on {topic}. It holds the graph and waits up to "
+            f"{self.rejoin_timeout:g} s for the node to come back, then re-runs run "
+            f"{self.bs._index[0]} from its first event (or exits with code {EXIT_NODE_LOST}).")
+
+    def tick(self) -> None:
+        if not self.running:
+            return
+        now = time.monotonic()
+        if self.held:
+            self._tick_held(now)
+            return
+        bs = self.bs
+        snap = (bs._index, bs._waiting, len(bs.statuses))
+        held_by_pacer = bool(getattr(bs._pacer, "held", getattr(bs._pacer, "_held", False)))
+        if snap != self._snapshot or held_by_pacer:
+            if self._stall_logged and snap != self._snapshot:
+                bs.get_logger().warning(
+                    f"{self.where()}: answered after {now - self._progress_at:.1f} s; the run "
+                    "goes on")
+            self._snapshot, self._progress_at, self._stall_logged = snap, now, False
+        else:
+            stalled = now - self._progress_at
+            if stalled > self.response_timeout and not self._stall_logged:
+                self._stall_logged = True
+                key, topic = self.awaited()
+                bs.get_logger().error(
+                    f"{self.where()}: no answer on {topic} from {key}{self._node_names(topic)} "
+                    f"for {stalled:.1f} s (response_timeout {self.response_timeout:g} s)")
+            if stalled > self.response_timeout + self.rejoin_timeout:
+                key, topic = self.awaited()
+                self.give_up(key, topic, stalled,
+                             f"{key} did not answer on {topic} for {stalled:.1f} s")
+                return
+
+    # -- recovery ------------------------------------------------------------------------------
+    def _tick_held(self, now: float) -> None:
+        assert self._hold is not None
+        peer, since, index = self._hold
+        bs = self.bs
+        if bs.stop_requested:   # Ctrl-C while held: the run ends interrupted, as otherwise
+            self.stop()
+            bs._end_run("interrupted")
+            return
+        nodes_back = all(p.alive > 0 for p in self.peers.values()
+                         if p.seen or p.key != "recorder")
+        settled = now - self._activity_at >= SETTLE_S and (
+            self._restart_at is None or now - self._restart_at >= REJOIN_SETTLE_S)
+        if nodes_back and settled and not bs.missing_matches():
+            lost = [p.name for p in self.peers.values() if p.lost_at is not None]
+            for p in self.peers.values():
+                p.lost_at, p.cause = None, ""
+            self.held, self._hold, self._restart_at = False, None, None
+            self._snapshot, self._progress_at, self._stall_logged = (), now, False
+            bs.get_logger().warning(
+                f"{', '.join(lost) or peer.name} back after {now - since:.1f} s; re-running "
+                f"run {index[0]} from its first event")
+            bs._rerun()
+            return
+        if now - since > self.rejoin_timeout:
+            waiting = [p.key for p in self.peers.values()
+                       if p.lost_at is not None or (p.alive == 0 and
+                       (p.seen or p.key != "recorder"))]
+            key = ", ".join(waiting) or peer.key
+            self.give_up(key, peer.topic, now - since,
+                         f"{peer.name} {peer.cause} and did not come back within "
+                         f"rejoin_timeout = {self.rejoin_timeout:g} s", index=index)
+
+    def give_up(self, key: str, topic: str, waited: float, message: str, *,
+                index: tuple[int, int, int, float] | None = None) -> None:
+        """Stop the emulation: the current run ends ``node_lost``, exit ``EXIT_NODE_LOST``."""
+        run, frame, event, _ = index if index is not None else self.bs._index
+        self.failure = Failure(reason="node_lost", node=key, topic=topic, run=run, frame=frame,
+                               event=event, waited=round(waited, 3), message=message)
+        self.bs.get_logger().error(
+            f"run {run} frame {frame} event {event}: {message}; giving up (exit code "
+            f"{EXIT_NODE_LOST}); frames.csv keeps every finished frame, summary.json names "
+            "the failure")
+        self.stop()
+        self.bs._lose_run()

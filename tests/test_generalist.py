@@ -1,0 +1,63 @@
+"""One learner for every load: the scenario distribution, the grid collector, the training."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from unvail.experiments.generalist import GridCollector, ScenarioDistribution, train_generalist
+from unvail.experiments.sweep import RatesVector, build_spec, run_cell
+from unvail_model.config import scenario_from_file
+
+
+def _distribution(config: Path) -> ScenarioDistribution:
+    base = scenario_from_file(config)
+    return ScenarioDistribution(base, (RatesVector("paper", base.arrival_rates),
+                                       RatesVector("new_rates_2", (14.0, 11.0, 4.0, 5.0, 3.0))),
+                                0.5, 1.5)
+
+
+def test_each_run_draws_one_scenario_of_the_distribution(tiny_config: Path) -> None:
+    dist = _distribution(tiny_config)
+    draws = [dist.draw(r) for r in range(40)]
+    assert [d.arrival_rates for d in draws] == [dist.draw(r).arrival_rates for r in range(40)]
+    seen = set()
+    for d in draws:
+        # a permutation of one vector, every rate scaled by one load in [0.5, 1.5]
+        fits = []
+        for v in dist.vectors:
+            ratios = [x / y for x, y in zip(sorted(d.arrival_rates), sorted(v.rates),
+                                            strict=True)]
+            if max(ratios) - min(ratios) < 1e-9:
+                fits.append(ratios[0])
+        assert fits and all(0.5 <= load <= 1.5 for load in fits), d.arrival_rates
+        seen.add(d.arrival_rates)
+    assert len(seen) == 40   # permutations and loads differ from run to run
+    assert draws[0].queue_limit == dist.base.queue_limit
+
+
+def test_collector_labels_the_learners_states_with_the_expert(tmp_path: Path,
+                                                              tiny_config: Path) -> None:
+    info = train_generalist(_distribution(tiny_config), tmp_path / "gen", train_runs=3,
+                            frames=1, test_runs=1, epochs=1, dagger_rounds=1, dagger_runs=2,
+                            dagger_frames=1, dagger_epochs=1)
+    assert info["demonstrations"] == 3 * 100
+    summary = json.loads((tmp_path / "gen" / "dagger.json").read_text())
+    rounds = summary["rounds"]
+    assert [r["round"] for r in rounds] == [1, 2]   # one trained round, one final measurement
+    assert rounds[0]["runs"] == [100, 101] and rounds[0]["states_visited"] == 200
+    assert rounds[0]["samples_added"] == 400   # the visited states and one perturbed copy each
+    assert 0.0 <= rounds[-1]["agreement"] <= 1.0
+    assert (tmp_path / "gen" / "generalist.json").exists()
+    # the checkpoint runs in a sweep cell like any learner
+    spec = build_spec(config=tiny_config, loads="1", permutations=0,
+                      policies=f"expert,gen=bc:{tmp_path / 'gen'}", seeds=1, frames=1,
+                      new_rates=False)
+    rows = run_cell(spec.tasks()[0]).rows
+    assert [r["policy"] for r in rows] == ["expert", "gen"]
+
+
+def test_grid_collector_runs_fresh_runs_per_round(tiny_config: Path) -> None:
+    c = GridCollector(_distribution(tiny_config), runs=3, frames=1, first_run=100,
+                      before=1000)
+    assert c.runs_of(1) == [100, 101, 102] and c.runs_of(2) == [103, 104, 105]

@@ -1,0 +1,214 @@
+"""`unvail launch`: the separate-process graph from one command, as a real process.
+
+Its frames equal the direct engine's; SIGINT and SIGTERM are forwarded and leave no process
+and no Fast DDS shared-memory file behind; a recorder killed mid-run leaves a bag that the
+launcher recovers and every reader opens."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from unvail.experiments.runner import run_scenario
+from unvail.system.launch import shm_files, shm_files_of, shm_leftovers
+from unvail_model import ExpertPolicy, scenario_from_file
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+SEED = 5
+
+
+class Launcher:
+    """``unvail launch`` as a child process, its stdout collected line by line."""
+
+    def __init__(self, args: list[str], install: Path, domain_id: int) -> None:
+        env = dict(os.environ)
+        env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the launcher sets it for its nodes
+        self.shm_before = shm_files()
+        self.shm_of_nodes: set[str] = set()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "unvail.cli", "launch", *args, "--seed", str(SEED),
+             "--domain-id", str(domain_id), "--install-base", str(install), "--grace", "10"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, pattern: str, timeout: float = 90.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for line in self.lines:
+                if re.search(pattern, line):
+                    return line
+            if self.proc.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no line matching {pattern!r}; output:\n" + self.output())
+
+    def pids(self) -> dict[str, int]:
+        line = self.wait_for(r"^launched \d+ node processes")
+        return {m[1]: int(m[2]) for m in re.finditer(r"(\w+) pid (\d+)", line)}
+
+    def note_shm(self, pids: dict[str, int]) -> None:
+        """Note the shared-memory files the nodes use (other processes on this machine
+        create and leave their own: only the nodes' count)."""
+        self.shm_of_nodes |= shm_files_of(list(pids.values()))
+
+    def shm_left(self) -> list[str]:
+        assert self.shm_of_nodes, "the nodes used no shared memory?"
+        return shm_leftovers(self.shm_before, among=self.shm_of_nodes)
+
+    def finish(self, timeout: float = 120.0) -> int:
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise AssertionError(f"the launcher did not end in {timeout:.0f} s; output:\n"
+                                 + self.output()) from None
+        self._reader.join(timeout=10)
+        return code
+
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+
+def _gone(pid: int) -> bool:
+    """The process and its process group (each node leads its own) no longer exist."""
+    for probe in (os.kill, os.killpg):
+        try:
+            probe(pid, 0)
+        except ProcessLookupError:
+            continue
+        return False
+    return True
+
+
+@pytest.fixture
+def launch(colcon_install: Path, ros_domain_id: int,
+           tiny_config: Path) -> Callable[..., Launcher]:
+    started: list[Launcher] = []
+
+    def start(*args: str) -> Launcher:
+        launcher = Launcher(["--config", str(tiny_config), *args], colcon_install,
+                            ros_domain_id)
+        started.append(launcher)
+        return launcher
+
+    yield start
+    for launcher in started:  # a failed test still leaves nothing behind
+        if launcher.proc.poll() is None:
+            launcher.proc.kill()
+            launcher.proc.wait()
+
+
+def test_launch_equals_direct_engine(launch: Callable[..., Launcher], tiny_config: Path,
+                                     tmp_path: Path) -> None:
+    # WHEN `unvail launch` runs six frames of the paper scenario
+    out = tmp_path / "launch"
+    launcher = launch("--runs", "1", "--frames", "6", "--out", str(out))
+    pids = launcher.pids()
+    launcher.wait_for(r"^run 0 frame 0:")
+    launcher.note_shm(pids)
+    code = launcher.finish()
+    # THEN it exits with the BS's code, printed one line per frame
+    assert code == 0, launcher.output()
+    assert sorted(pids) == sorted(["bs", "uav", *(f"ue_{i}" for i in range(5))])
+    assert len([ln for ln in launcher.lines if re.match(r"run 0 frame \d+:", ln)]) == 6
+    # AND its frames equal the direct engine's, byte for byte
+    direct = tmp_path / "direct"
+    run_scenario(scenario_from_file(tiny_config), engine="direct", runs=1, frames=6, seed=SEED,
+                 policy=ExpertPolicy(), out_dir=direct)
+    assert (out / "frames.csv").read_bytes() == (direct / "frames.csv").read_bytes()
+    # AND nothing is left: no node process, no shared-memory file of its nodes
+    assert all(_gone(pid) for pid in pids.values()), pids
+    assert launcher.shm_left() == []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_is_forwarded_and_nothing_is_left(launch: Callable[..., Launcher],
+                                                 tmp_path: Path, sig: int) -> None:
+    # GIVEN a launch far from its end
+    out = tmp_path / "out"
+    launcher = launch("--runs", "5", "--frames", "50", "--out", str(out))
+    pids = launcher.pids()
+    launcher.wait_for(r"^run 0 frame 1:")
+    launcher.note_shm(pids)
+    # WHEN the launcher gets the signal (as from Ctrl-C or `kill`)
+    launcher.proc.send_signal(sig)
+    code = launcher.finish(timeout=60)
+    # THEN the BS stopped after its current event, with its code (130), and wrote its summary
+    assert code == 130, launcher.output()
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is False
+    assert len((out / "frames.csv").read_text().splitlines()) >= 3  # header + 2 frames
+    # AND every node and its process group is gone, and so are their shared-memory files
+    assert all(_gone(pid) for pid in pids.values()), pids
+    assert launcher.shm_left() == []
+
+
+def _read_bag(bag: Path) -> int:
+    """Messages of a closed bag, read with the mcap library's index and with rosbags."""
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    (mcap,) = bag.glob("*.mcap")
+    with open(mcap, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        count = sum(1 for _ in reader.iter_messages())
+    assert count == summary.statistics.message_count
+    with AnyReader([bag]) as rosbags_reader:
+        assert sum(1 for _ in rosbags_reader.messages()) == count
+    return count
+
+
+def test_recorder_killed_mid_run_is_respawned_and_its_bag_recovered(
+        launch: Callable[..., Launcher], tiny_config: Path, tmp_path: Path) -> None:
+    # GIVEN a launch that records a bag, long enough for the recorder to flush chunks
+    out, bag = tmp_path / "out", tmp_path / "bag"
+    launcher = launch("--runs", "1", "--frames", "16", "--out", str(out), "--bag", str(bag),
+                      "--respawn", "--response-timeout", "3")
+    pids = launcher.pids()
+    launcher.wait_for(r"^run 0 frame 9:")
+    launcher.note_shm(pids)
+    # WHEN the recorder is killed with SIGKILL mid-run
+    os.kill(pids["recorder"], signal.SIGKILL)
+    code = launcher.finish()
+    # THEN the launcher restarts it into a new bag and recovers the torn one: closed, indexed,
+    # the torn original beside it; the BS re-runs the run, so the frames are undisturbed
+    assert code == 0, launcher.output()
+    log = launcher.output()
+    assert re.search(r"recorder \(pid \d+\) ended with killed by SIGKILL; restarted", log), log
+    assert f"recovered the torn bag {bag}" in log, log
+    assert (bag / "metadata.yaml").is_file() and (bag / "bag.mcap.torn").is_file()
+    assert _read_bag(bag) > 0 and _read_bag(tmp_path / "bag_1") > 0
+    direct = tmp_path / "direct"
+    run_scenario(scenario_from_file(tiny_config), engine="direct", runs=1, frames=16,
+                 seed=SEED, policy=ExpertPolicy(), out_dir=direct)
+    assert (out / "frames.csv").read_bytes() == (direct / "frames.csv").read_bytes()
+    # AND `unvail dataset` converts the recovered bag (the launcher stored the scenario in
+    # it; bag_1 holds the rest of the aborted attempt and the re-run: keeping only the last
+    # attempt of a run is the data set's business, not tested here)
+    done = subprocess.run([sys.executable, "-m", "unvail.cli", "dataset", str(bag), "--out",
+                           str(tmp_path / "d.npz"), "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert all(_gone(pid) for pid in [*pids.values(), *launcher.pids().values()])
+    assert launcher.shm_left() == []
