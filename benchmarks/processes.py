@@ -122,7 +122,11 @@ def measure_round_trips(count: int, domain_id: int) -> tuple[float, str]:
             state["n"] += 1
             if state["n"] == warmup:
                 state["t0"] = time.perf_counter()
+                state["cpu0"] = time.process_time()
+                state["echo0"] = _cpu_seconds(echo.pid)
             if state["n"] >= warmup + count:
+                state["cpu"] = time.process_time() - state["cpu0"]
+                state["echo"] = _cpu_seconds(echo.pid) - state["echo0"]
                 done.set_result(time.perf_counter() - state["t0"])
                 return
             send(payload)
@@ -144,7 +148,9 @@ def measure_round_trips(count: int, domain_id: int) -> tuple[float, str]:
         if not done.done():
             return 0.0, "not measured: round trips stalled"
         seconds = done.result()
-        return count / seconds, f"{count} round trips in {seconds:.3f} s"
+        return count / seconds, (f"CPU per round trip: echo process (take + publish) "
+                                 f"{1e6 * state['echo'] / count:.0f} us, this process "
+                                 f"{1e6 * state['cpu'] / count:.0f} us")
     finally:
         rclpy.try_shutdown(context=context)
         try:
@@ -347,7 +353,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rates[name] = n / seconds
         unit = "round trips" if "round" in name else "events"
         rows.append((name, f"{n:>9,} {unit} in {seconds:7.3f} s = {rates[name]:>9,.0f} /s"
-                           + (f" ({note})" if note and "round" not in name else "")))
+                           + (f" ({note})" if note else "")))
     direct = rates.get("direct engine", 0.0)
     in_rate = rates.get("in-process graph", 0.0)
     proc_rate = rates.get(f"separate processes (telemetry {tel or 'off'})", 0.0)
@@ -385,8 +391,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"on average) over {1e6 * wall:.0f} us of wall time: "
                   f"{total / wall:.2f} of the {os.cpu_count()} cores busy")
         print(f"  3 000 events/s needs <= {1e6 / 3000 / hop_us:.1f} hops per event at this "
-              f"hop latency, and <= {1e6 / 3000 / (os.cpu_count() or 1):.0f} us of node CPU "
-              "per event on these cores")
+              f"hop latency, and <= {1e6 / 3000 * (os.cpu_count() or 1):.0f} us of node CPU "
+              f"per event on {os.cpu_count()} idle cores")
     return 0
 
 

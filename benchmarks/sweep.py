@@ -1,6 +1,6 @@
 """A sweep's wall time on one process and on the local pool, side by side, from one run.
 
-    python benchmarks/sweep.py [--loads 0.5:1.5:0.25] [--seeds 4] [--frames 5] [--workers N]
+    python benchmarks/sweep.py [--loads 0.5:1.5:0.25] [--seeds 8] [--frames 20] [--workers N]
                                [--policies expert,max_queue,proportional_fair] [--repeat 2]
                                [--ray]
 
@@ -40,8 +40,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", type=Path, default=None)
     p.add_argument("--loads", default="0.5:1.5:0.25")
-    p.add_argument("--seeds", type=int, default=4)
-    p.add_argument("--frames", type=int, default=5)
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--frames", type=int, default=20)
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--policies", default="expert,max_queue,proportional_fair")
     p.add_argument("--repeat", type=int, default=2, help="alternated repeats (best counts)")

@@ -72,9 +72,14 @@ def full_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _closed_bag(tmp_path_factory.mktemp("full"))
 
 
+@pytest.fixture(scope="module")
+def original(full_bag: Path) -> list[Message]:
+    return _messages_mcap(full_bag / "full.mcap")
+
+
 @pytest.mark.parametrize("fraction", [0.05, 0.41, 0.5, 0.77, 0.999])
-def test_truncated_bag_is_recovered_in_place(full_bag: Path, tmp_path: Path,
-                                             fraction: float) -> None:
+def test_truncated_bag_is_recovered_in_place(full_bag: Path, original: list[Message],
+                                             tmp_path: Path, fraction: float) -> None:
     # GIVEN a real bag cut at some byte (inside the first chunk, a later one, the summary)
     size = (full_bag / "full.mcap").stat().st_size
     bag = _torn_copy(full_bag, tmp_path, int(size * fraction))
@@ -88,7 +93,6 @@ def test_truncated_bag_is_recovered_in_place(full_bag: Path, tmp_path: Path,
     assert report.torn_original.read_bytes() == torn_bytes
     # AND the recovered file opens with the index and holds a prefix of the original's
     # messages: at least every message a streaming reader gets from the torn file
-    original = _messages_mcap(full_bag / "full.mcap")
     recovered = _messages_mcap(torn_file)
     assert recovered == original[:len(recovered)]
     assert len(recovered) >= len(streamed) and report.messages == len(recovered)

@@ -190,7 +190,7 @@ def test_ue_killed_and_restarted_run_is_rerun(graph: Graph, undisturbed: bytes,
              graph)
     assert time.monotonic() - killed < 10
     log = graph.bs_log()
-    assert "UE 2" in log and "/ue_2/bsr" in log and "run 0 frame" in log
+    assert "UE 2" in log and "/ue_2/alive" in log and "run 0 frame" in log
     # WHEN UE 2 is started again
     graph.start_ue(2)
     # THEN the BS re-runs run 0, finishes both runs and the frames are the undisturbed ones

@@ -102,9 +102,8 @@ def launch(colcon_install: Path, ros_domain_id: int,
            tiny_config: Path) -> Callable[..., Launcher]:
     started: list[Launcher] = []
 
-    def start(*args: str) -> Launcher:
-        launcher = Launcher(["--config", str(tiny_config), *args], colcon_install,
-                            ros_domain_id)
+    def start(*args: str, config: Path = tiny_config) -> Launcher:
+        launcher = Launcher(["--config", str(config), *args], colcon_install, ros_domain_id)
         started.append(launcher)
         return launcher
 
@@ -181,12 +180,13 @@ def _read_bag(bag: Path) -> int:
 
 def test_recorder_killed_mid_run_is_respawned_and_its_bag_recovered(
         launch: Callable[..., Launcher], tiny_config: Path, tmp_path: Path) -> None:
-    # GIVEN a launch that records a bag, long enough for the recorder to flush chunks
+    # GIVEN a launch that records a bag: the recorder has flushed chunks by frame 8, and the
+    # run is far from its end (the BS notices the loss before the run could end)
     out, bag = tmp_path / "out", tmp_path / "bag"
-    launcher = launch("--runs", "1", "--frames", "16", "--out", str(out), "--bag", str(bag),
+    launcher = launch("--runs", "1", "--frames", "40", "--out", str(out), "--bag", str(bag),
                       "--respawn", "--response-timeout", "3")
     pids = launcher.pids()
-    launcher.wait_for(r"^run 0 frame 9:")
+    launcher.wait_for(r"^run 0 frame 8:")
     launcher.note_shm(pids)
     # WHEN the recorder is killed with SIGKILL mid-run
     os.kill(pids["recorder"], signal.SIGKILL)
@@ -200,7 +200,7 @@ def test_recorder_killed_mid_run_is_respawned_and_its_bag_recovered(
     assert (bag / "metadata.yaml").is_file() and (bag / "bag.mcap.torn").is_file()
     assert _read_bag(bag) > 0 and _read_bag(tmp_path / "bag_1") > 0
     direct = tmp_path / "direct"
-    run_scenario(scenario_from_file(tiny_config), engine="direct", runs=1, frames=16,
+    run_scenario(scenario_from_file(tiny_config), engine="direct", runs=1, frames=40,
                  seed=SEED, policy=ExpertPolicy(), out_dir=direct)
     assert (out / "frames.csv").read_bytes() == (direct / "frames.csv").read_bytes()
     # AND `unvail dataset` converts the recovered bag (the launcher stored the scenario in
@@ -212,3 +212,19 @@ def test_recorder_killed_mid_run_is_respawned_and_its_bag_recovered(
     assert done.returncode == 0, done.stderr
     assert all(_gone(pid) for pid in [*pids.values(), *launcher.pids().values()])
     assert launcher.shm_left() == []
+
+
+def test_a_node_failing_before_the_start_stops_the_launch(
+        launch: Callable[..., Launcher], tiny_config: Path, tmp_path: Path) -> None:
+    # GIVEN a parameter file whose section for UE 2 gives it an invalid sector
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(tiny_config.read_text() + "ue_2:\n  ros__parameters:\n    sector: 99\n")
+    launcher = launch("--runs", "1", "--frames", "2", "--out", str(tmp_path / "out"),
+                      "--discovery-timeout", "120", config=bad)
+    pids = launcher.pids()
+    # WHEN it runs, THEN it stops at once (not after the BS's discovery timeout) with the
+    # node's parameter-error code and the node's error, and leaves no process
+    code = launcher.finish(timeout=60)
+    assert code == 2, launcher.output()
+    assert "parameter 'sector' = 99 is invalid" in launcher.output()
+    assert all(_gone(pid) for pid in pids.values()), pids

@@ -25,10 +25,12 @@ def test_demo_end_to_end_through_the_graph(tmp_path: Path, tiny_config: Path, ro
     # GIVEN tiny scenarios (100 events per frame)
     config = tiny_config
     out = tmp_path / "demo"
-    # WHEN the demo runs: 2 training runs + 1 test run of 2 frames recorded through the graph,
+    # WHEN the demo runs: 2 training runs + 1 test run of 2 frames recorded through the graph
+    # (the demo's default is the direct engine, which writes the same bags),
     # 1 epoch, closed loop (1 run of 2 frames per scenario) in the graph
     # and one small DAgger round (1 learner run of 1 frame, direct engine, 1 epoch)
-    code = main(["demo", "--config", str(config), "--out", str(out), "--train-runs", "2",
+    code = main(["demo", "--config", str(config), "--out", str(out), "--engine", "graph",
+                 "--train-runs", "2",
                  "--test-runs", "1", "--frames", "2", "--epochs", "1", "--eval-runs", "1",
                  "--eval-frames", "2", "--dagger", "1", "--dagger-runs", "1",
                  "--dagger-frames", "1", "--dagger-epochs", "1", "--quiet"])
@@ -91,8 +93,11 @@ def test_out_dir_rules(tmp_path: Path) -> None:
 
 def test_pipeline_configs() -> None:
     assert REPRODUCE.train_runs == 10 and REPRODUCE.frames == 50 and REPRODUCE.epochs == 40
-    assert REPRODUCE.features == ("full", "paper") and REPRODUCE.record_engine == "graph"
-    assert DEMO.record_engine == "graph" and DEMO.eval_engine == "graph"
+    assert REPRODUCE.features == ("full", "paper") and REPRODUCE.record_engine == "direct"
+    # the headline closed loop also in the graph, checked against the direct engine
+    assert REPRODUCE.eval_engine == "direct" and REPRODUCE.graph_runs >= 1
+    assert REPRODUCE.eval_runs >= 20
+    assert DEMO.record_engine == "direct" and DEMO.eval_engine == "graph"
     assert "40 epochs (the paper: 40)" in DEMO.describe()
     with pytest.raises(PipelineError, match="epochs"):
         PipelineConfig(name="x", train_runs=1, test_runs=1, frames=1, epochs=0, eval_runs=1,

@@ -104,8 +104,12 @@ def test_thermometer_code_segments() -> None:
     # GIVEN one batch of 3 states of 3 UEs with queues of 7 packets
     code = ThermometerCode(UES, LIMIT)
     q = np.array([[2, 0, 7], [5, 0, 7], [2, 0, 1]])
-    seg, c = code.prepare(q, np.array([1, -1, 0]), 3)
-    seg, c = seg[0].numpy(), c[0].numpy()
+    seg, starts, c = code.prepare(q, np.array([1, -1, 0]), 3)
+    seg, starts, c = seg[0].numpy(), starts[0].numpy(), c[0].numpy()
+    # each segment starts at its first row (an empty one where the next one starts)
+    assert starts.tolist() == [0, 2, 2, 5, 7, 7, 7, 7, 14, 15, 21, 21, 21, 22, 23, 24]
+    assert all(seg[starts[k]] == k for k in range(len(starts))
+               if k + 1 == len(starts) or starts[k + 1] > starts[k])
     assert c.shape == (code.slots(3), 3) == (3 * 4 + 4, 3)
     # UE 0 (queue lengths 2, 5, 2): rows j = 1-2 -> segment 0, 3-5 -> 2, 6-7 -> 3 (zero)
     assert seg[:7].tolist() == [0, 0, 2, 2, 2, 3, 3]

@@ -21,11 +21,13 @@ SECTORS = PAPER.ue_sectors
 
 
 def test_names_build_policies() -> None:
-    assert POLICY_NAMES == ("expert", "bc", "max_queue", "round_robin")
+    assert POLICY_NAMES == ("expert", "bc", "max_queue", "round_robin", "max_weight",
+                            "nearest", "proportional_fair", "human")
     assert isinstance(make_policy("expert"), ExpertPolicy)
     assert isinstance(make_policy("max_queue"), MaxQueuePolicy)
     assert isinstance(make_policy("round_robin", model_path="ignored"), RoundRobinPolicy)
-    for name in ("expert", "max_queue", "round_robin"):
+    for name in ("expert", "max_queue", "round_robin", "max_weight", "nearest",
+                 "proportional_fair"):
         p = make_policy(name)
         assert isinstance(p, Policy) and p.name == name
 

@@ -92,8 +92,9 @@ def test_loads_and_policies_parse() -> None:
             parse_loads(bad)
     specs = parse_policies("max_queue,round_robin")
     assert [s.label for s in specs] == ["expert", "max_queue", "round_robin"]
-    with pytest.raises(SweepError, match="unknown policy"):
-        parse_policies("expert,fastest")
+    for bad in ("fastest", "human"):
+        with pytest.raises(SweepError, match="not a policy a sweep can run"):
+            parse_policies(f"expert,{bad}")
     with pytest.raises(SweepError, match="checkpoint"):
         parse_policies("bc")
 

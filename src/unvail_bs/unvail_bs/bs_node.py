@@ -54,6 +54,10 @@ from .faults import EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
 __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST"]
 
 
+def _ignore(msg: Any) -> None:
+    """The liveliness topics' messages carry nothing (their DDS liveliness is the point)."""
+
+
 class BsNode(Node):
     """Drives the lockstep graph. ``done`` completes when every run has ended."""
 
@@ -159,15 +163,17 @@ class BsNode(Node):
         self._bsr_subs = [
             self.create_subscription(
                 fma, topics.bsr_topic(i), self._make_bsr_cb(i), PROTOCOL_QOS, raw=True,
-                event_callbacks=self._watch.subscription_events(f"ue_{i}")) for i in range(n)]
+                event_callbacks=self._watch.protocol_events(f"ue_{i}")) for i in range(n)]
         self._bsr_callbacks = [sub.callback for sub in self._bsr_subs]
         self._relay_sub = self.create_subscription(
             fma, topics.RELAY, self.on_relay, PROTOCOL_QOS, raw=True,
-            event_callbacks=self._watch.subscription_events("uav"))
-        if self.extra_subscribers:   # a recorder's liveliness (unvail_bs.faults)
-            self._recorder_alive = self.create_subscription(
-                topics.msg_class(topics.EMPTY), topics.RECORDER_ALIVE, lambda msg: None,
-                LIVELINESS_QOS, event_callbacks=self._watch.subscription_events("recorder"))
+            event_callbacks=self._watch.protocol_events("uav"))
+        # The nodes' liveliness writers (unvail_ros.alive): how the BS knows they live.
+        self._alive_subs = [
+            self.create_subscription(topics.msg_class(topics.EMPTY), peer.alive_topic,
+                                     _ignore, LIVELINESS_QOS,
+                                     event_callbacks=self._watch.liveliness_events(key))
+            for key, peer in self._watch.peers.items()]
         # (not `_clock`: that is rclpy Node's ROS clock, which get_clock() returns)
         self._event_clock: EventClock | None = None
         self._metrics: RunMetrics | None = None
@@ -221,7 +227,7 @@ class BsNode(Node):
         return missing
 
     def _poll_ready(self) -> None:
-        missing = self.missing_matches()
+        missing = self.missing_matches() or self._watch.not_alive()
         if not missing:
             self._ready_timer.cancel()
             self.destroy_timer(self._ready_timer)
@@ -549,9 +555,12 @@ class BsNode(Node):
             extra={"resumed_runs": [s.run for s in self._restored]} if self.resume else None)
 
     def close(self) -> None:
-        """Flush outputs when the node is torn down before finishing (Ctrl-C)."""
+        """Flush outputs when the node is torn down before finishing (Ctrl-C): the summary
+        says ``interrupted`` and the exit code 130 the process exits with."""
         if not self.done.done():
             self.stop_requested = True
+            if self.exit_code == 0:
+                self.exit_code = 130
             self._finish()
 
 

@@ -3,26 +3,27 @@
 The lockstep graph stops as soon as one node stops answering; nothing in the protocol itself
 would say so. ``FaultWatch`` watches three things, none of them per event:
 
-- **DDS liveliness** of the writers the BS reads: each UE's ``/ue_<i>/bsr`` and the UAV's
-  ``/uav/relay`` (``unvail_ros.qos``: automatic liveliness, lease ``LIVELINESS_LEASE_S``). A
-  process killed (``kill -9``) or stopped (``kill -STOP``: every thread, DDS's too) loses it
-  within about a lease; it comes back when the process continues or a new one starts.
-- **Matches**: a *new* writer of one of these topics during a run is a restarted node (the
-  match always comes before its first message, so no answer of it is taken for the old one's).
+- **DDS liveliness** of each node's liveliness writer (``unvail_ros.alive``: ``/ue_<i>/alive``,
+  ``/uav/alive``, ``/recorder/alive``; automatic liveliness, lease ``LIVELINESS_LEASE_S``). A
+  process killed (``kill -9``) or stopped (``kill -STOP``) loses it within about a lease; it
+  comes back when the process continues or a new one starts.
+- **Matches**: a *new* writer of a protocol topic the BS reads (``/ue_<i>/bsr``,
+  ``/uav/relay``) during a run is a restarted node (the match always comes before its first
+  message on that reader, so no answer of it is taken for the old one's).
 - **A wall-clock bound on the lockstep wait**: a steady timer looks every ``TICK_S`` at the
   event the BS is in and what it still waits for; after ``response_timeout`` seconds without
   progress it logs the node it waits for, with run, frame and event.
-- A **recorder** (``extra_subscribers``) only reads, so it carries its liveliness on a writer
-  of its own that never publishes (``/recorder/alive``). The BS watches it once it has seen
-  one; a recorder that does not have it (a foreign subscriber) is not watched. Reliable
-  acknowledgements were tried and do not work for this: Fast DDS readers acknowledge in
-  answer to heartbeats, a few per second, so "everything acknowledged" is rarely true even of
-  a healthy recorder.
+- A **recorder** (``extra_subscribers``) is watched like the others once the BS has seen its
+  liveliness writer alive; a foreign extra subscriber without one is not watched. (Reliable
+  acknowledgements of the BS's writers were tried for it and do not work: Fast DDS readers
+  acknowledge in answer to heartbeats, a few per second, so "everything acknowledged" is
+  rarely true even of a healthy recorder.)
 
 A lost node **holds** the graph: the BS drops whatever the protocol topics still bring (a node
 that was stopped answers late; a restarted one acts on the transient-local history it is
 handed) and waits up to ``rejoin_timeout`` seconds for every node to be alive and matched again
-and the graph to be quiet for ``SETTLE_S``. Then it **re-runs** the interrupted run from its
+and the graph to be quiet for ``SETTLE_S`` (``REJOIN_SETTLE_S`` after a node restarted in a
+new process). Then it **re-runs** the interrupted run from its
 first event: every UE and the UAV rebuild their state for the run from the seed at its first
 event, so the run's frames equal an undisturbed run's. If nothing comes back in time, the run
 ends ``node_lost`` and the BS exits with ``EXIT_NODE_LOST``. A stall with every node alive
@@ -67,15 +68,17 @@ REJOIN_SETTLE_S = 4.0
 class Peer:
     """A node the BS depends on, as far as DDS tells: its liveliness and whether it was lost."""
 
-    __slots__ = ("key", "name", "topic", "alive", "not_alive", "lost_at", "cause", "seen")
+    __slots__ = ("key", "name", "topic", "alive_topic", "alive", "not_alive", "lost_at",
+                 "cause", "seen", "matched")
 
-    def __init__(self, key: str, name: str, topic: str) -> None:
-        self.key, self.name, self.topic = key, name, topic
-        self.alive = 0           # alive writers of ``topic`` (liveliness events)
+    def __init__(self, key: str, name: str, topic: str, alive_topic: str) -> None:
+        self.key, self.name, self.topic, self.alive_topic = key, name, topic, alive_topic
+        self.alive = 0           # alive writers of ``alive_topic`` (liveliness events)
         self.not_alive = 0       # writers whose lease lapsed (a dead one stays until removed)
+        self.matched = False     # whether a writer of ``topic`` was ever matched
         self.lost_at: float | None = None   # when it was lost (monotonic), while it is
         self.cause = ""
-        self.seen = False        # whether a writer of ``topic`` was ever alive
+        self.seen = False        # whether a writer of ``alive_topic`` was ever alive
 
 
 class FaultWatch:
@@ -87,11 +90,13 @@ class FaultWatch:
         self.response_timeout = response_timeout
         self.rejoin_timeout = rejoin_timeout
         n = bs.n
-        self.peers: dict[str, Peer] = {f"ue_{i}": Peer(f"ue_{i}", f"UE {i}", topics.bsr_topic(i))
-                                       for i in range(n)}
-        self.peers["uav"] = Peer("uav", "the UAV", topics.RELAY)
+        self.peers: dict[str, Peer] = {
+            f"ue_{i}": Peer(f"ue_{i}", f"UE {i}", topics.bsr_topic(i), topics.ue_alive_topic(i))
+            for i in range(n)}
+        self.peers["uav"] = Peer("uav", "the UAV", topics.RELAY, topics.UAV_ALIVE)
         if bs.extra_subscribers:
-            self.peers["recorder"] = Peer("recorder", "the recorder", topics.RECORDER_ALIVE)
+            self.peers["recorder"] = Peer("recorder", "the recorder", topics.RECORDER_ALIVE,
+                                          topics.RECORDER_ALIVE)
         self.running = False
         self.held = False
         self.failure: Failure | None = None
@@ -104,31 +109,49 @@ class FaultWatch:
         self._timer: Any = None
 
     # -- DDS events ----------------------------------------------------------------------------
-    def subscription_events(self, key: str) -> SubscriptionEventCallbacks:
-        """Liveliness and match events of the BS's subscription to ``key``'s writer."""
+    def liveliness_events(self, key: str) -> SubscriptionEventCallbacks:
+        """Liveliness (and, for a recorder, match) events of the BS's subscription to
+        ``key``'s liveliness writer."""
         peer = self.peers[key]
 
         def on_liveliness(status: Any) -> None:
             peer.alive, peer.not_alive = status.alive_count, status.not_alive_count
-            self.bs.get_logger().info(f"DEBUG liveliness {peer.key} {status.alive_count} {status.not_alive_count} {status.alive_count_change} {status.not_alive_count_change} running={self.running}")
             peer.seen = peer.seen or status.alive_count > 0
             # a lease that lapsed, or the last writer gone (a node that exited mid-run)
             if status.alive_count_change < 0 and (status.not_alive_count_change > 0 or
                                                   status.alive_count == 0):
-                self.lost(peer, f"lost its DDS liveliness on {peer.topic} (process killed "
-                          "or stopped)")
+                self.lost(peer, f"lost its DDS liveliness on {peer.alive_topic} (process "
+                          "killed or stopped)")
             elif status.alive_count_change > 0 and self.held:
-                self.bs.get_logger().info(f"{peer.name} is alive again on {peer.topic}")
+                self.bs.get_logger().info(f"{peer.name} is alive again on {peer.alive_topic}")
             self._activity_at = time.monotonic()
 
+        if key != "recorder":
+            return SubscriptionEventCallbacks(liveliness=on_liveliness)
+        return SubscriptionEventCallbacks(liveliness=on_liveliness,
+                                          matched=self._on_matched(peer))
+
+    def protocol_events(self, key: str) -> SubscriptionEventCallbacks:
+        """Match events of the BS's subscription to the protocol topic ``key`` writes."""
+        return SubscriptionEventCallbacks(matched=self._on_matched(self.peers[key]))
+
+    def _on_matched(self, peer: Peer) -> Any:
         def on_matched(status: Any) -> None:
-            # A writer of a node seen before: a new process of it (a first one is no restart).
-            if status.current_count_change > 0 and self.running and peer.seen:
+            # A writer of a node matched before: a new process of it (a first one is none).
+            if status.current_count_change > 0 and self.running and peer.matched:
                 self._restart_at = time.monotonic()
                 self.lost(peer, f"restarted: a new process publishes {peer.topic}")
+            peer.matched = peer.matched or status.current_count > 0
             self._activity_at = time.monotonic()
 
-        return SubscriptionEventCallbacks(liveliness=on_liveliness, matched=on_matched)
+        return on_matched
+
+    def not_alive(self) -> list[str]:
+        """The UEs and the UAV whose liveliness writer the BS has not seen alive (start-up:
+        a node that has sent its liveliness to the BS has discovered the BS, so it gets the
+        BS's first messages at once; a recorder is not waited for here)."""
+        return [f"{p.alive_topic}: {p.name} not alive yet" for p in self.peers.values()
+                if p.key != "recorder" and p.alive == 0]
 
     # -- life cycle ----------------------------------------------------------------------------
     def start(self) -> None:

@@ -26,22 +26,21 @@ is the bias, plus for each UE the sum of the first ``q_i`` columns of its block 
 cumulative-sum table ``BcPolicy`` uses), plus the active UE's column. Within one batch, the
 columns of UE ``i`` between two consecutive queue lengths of the batch are always added
 together, so the layer works on these *segments*: ``seg`` maps each input row to its segment
-(``ThermometerCode``), the forward pass sums the weight rows per segment (``index_add_``) and
+(``ThermometerCode``), the forward pass sums the weight rows per segment (``embedding_bag``) and
 multiplies the at most ``N * (b + 1) + N + 1`` segment sums by the batch's segment code (is
 ``q_i`` of the sample at least the segment's queue length; the active UE one-hot; a row of
 ones for the bias), which sums exactly each state's table rows. The backward pass is the same
 product transposed: the gradient of a segment, copied back to each of its rows
 (``index_select``), is the dense layer's gradient of those rows, because they had equal inputs
 in every sample of the batch; rows above the batch's longest queue get an exact zero. A plain
-cumulative-sum table was slower: ``torch.cumsum`` runs a scalar loop (about 30 us for the 40 x
-1 000 weights, more than the dense product) and the reverse cumulative sum of the backward
-pass costs as much again. The layer's weights are stored transposed, ``(in + 1, out)``, so
-segments are rows; ``A[0]`` is then a strided view with ``nn.Linear``'s layout, and the
-checkpoint does not change.
+cumulative-sum table measured slower than even the dense product: ``torch.cumsum`` is a scalar
+loop, and the backward pass needs a reverse cumulative sum as well. The layer's weights are
+stored transposed, ``(in + 1, out)``, so segments are rows; ``A[0]`` is then a strided view
+with ``nn.Linear``'s layout, and the checkpoint does not change.
 
 TorchScript and the fused Adam kernel are private or deprecated API of torch; they live in
 ``torch_compat``. Engines: ``"torchscript"`` (scripted loop, fused kernel), ``"eager"`` (the same
-Python function unscripted, fused kernel; about 1.5x slower) and ``"public"`` (eager, with
+Python function unscripted, fused kernel) and ``"public"`` (eager, with
 ``torch.optim.Adam``; used when ``torch_compat.PRIVATE`` is false).
 """
 
@@ -107,8 +106,9 @@ def forward_backward(x_t: torch.Tensor, neg_y: torch.Tensor, z_out: torch.Tensor
     return 0
 
 
-def thermometer_forward_backward(seg: torch.Tensor, code: torch.Tensor, w0t: torch.Tensor,
-                                 g0t: torch.Tensor, s: torch.Tensor, gs: torch.Tensor,
+def thermometer_forward_backward(seg: torch.Tensor, starts: torch.Tensor, code: torch.Tensor,
+                                 w0t: torch.Tensor, g0t: torch.Tensor, rows: torch.Tensor,
+                                 gs: torch.Tensor,
                                  neg_y: torch.Tensor, z_out: torch.Tensor, inv_b: float,
                                  A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
                                  gA: List[torch.Tensor], HT: List[torch.Tensor],  # noqa: UP006
@@ -118,12 +118,13 @@ def thermometer_forward_backward(seg: torch.Tensor, code: torch.Tensor, w0t: tor
                                  delta: torch.Tensor) -> int:
     """``forward_backward`` with the thermometer-coded first layer on segments (module doc).
 
-    ``seg`` ``(in + 1,)``: the segment of each input row (``ThermometerCode``); ``code``
-    ``(slots, b)``: the batch's segment code; ``w0t``/``g0t`` ``(in + 1, out_0)``: the first
-    layer's weights and gradient, transposed; ``s``/``gs`` ``(slots, out_0)``: scratch.
+    ``seg`` ``(in + 1,)``: the segment of each input row and ``starts`` ``(slots,)`` the first
+    row of each segment (``ThermometerCode``); ``code`` ``(slots, b)``: the batch's segment
+    code; ``w0t``/``g0t`` ``(in + 1, out_0)``: the first layer's weights and gradient,
+    transposed; ``rows``: ``arange(in + 1)``; ``gs`` ``(slots, out_0)``: scratch. The segment
+    sums are an ``embedding_bag`` over consecutive rows (measured faster than ``index_add_``).
     """
-    s.zero_()
-    s.index_add_(0, seg, w0t)
+    s = torch.nn.functional.embedding_bag(rows, w0t, starts, mode="sum")
     torch.mm(s.t(), code, out=HTs[0]).relu_()
     d = upper_forward_backward(neg_y, z_out, inv_b, A, AwT, gA, HT, HTs, HTT, dT, delta)
     torch.mm(code, d.t(), out=gs)
@@ -158,8 +159,9 @@ def train_chunk(XT: torch.Tensor, negY: torch.Tensor, logits: torch.Tensor,
     return count
 
 
-def thermometer_chunk(seg: torch.Tensor, code: torch.Tensor, negY: torch.Tensor,
-                      logits: torch.Tensor, start: int, count: int, batch: int,
+def thermometer_chunk(seg: torch.Tensor, starts: torch.Tensor, code: torch.Tensor,
+                      negY: torch.Tensor, logits: torch.Tensor, start: int, count: int,
+                      batch: int,
                       A: List[torch.Tensor], AwT: List[torch.Tensor],  # noqa: UP006
                       gA: List[torch.Tensor], first: List[torch.Tensor],  # noqa: UP006
                       bufs: List[List[torch.Tensor]],  # noqa: UP006
@@ -169,13 +171,14 @@ def thermometer_chunk(seg: torch.Tensor, code: torch.Tensor, negY: torch.Tensor,
                       steps: List[torch.Tensor], lr0: float, decay: float,  # noqa: UP006
                       it0: int, beta1: float, beta2: float, eps: float) -> int:
     """``train_chunk`` for the thermometer-coded first layer: step ``k`` trains on the batch of
-    ``seg[k]`` ``(in + 1,)`` and ``code[k]`` ``(slots, batch)`` (``ThermometerCode.prepare``),
-    with the labels and logits of rows ``start + k * batch ...``. ``first`` is ``[w0t, g0t, s,
-    gs]`` (``thermometer_forward_backward``)."""
+    ``seg[k]`` ``(in + 1,)``, ``starts[k]`` ``(slots,)`` and ``code[k]`` ``(slots, batch)``
+    (``ThermometerCode.prepare``), with the labels and logits of rows ``start + k * batch ...``.
+    ``first`` is ``[w0t, g0t, rows, gs]`` (``thermometer_forward_backward``)."""
     inv_b = 1.0 / batch
     for k in range(count):
         s = start + k * batch
-        thermometer_forward_backward(seg[k], code[k], first[0], first[1], first[2], first[3],
+        thermometer_forward_backward(seg[k], starts[k], code[k], first[0], first[1], first[2],
+                                     first[3],
                                      negY.narrow(0, s, batch), logits.narrow(0, s, batch),
                                      inv_b, A, AwT, gA, bufs[0], bufs[1], bufs[2], bufs[3],
                                      bufs[4][0])
@@ -219,11 +222,15 @@ class ThermometerCode:
             base = n * (batch + 1)
             seg = torch.empty(count, self.rows, dtype=torch.int64)
             seg[:, n * limit:] = base + torch.arange(n + 1)    # active UE rows, the bias row
+            starts = torch.empty(count, self.slots(batch), dtype=torch.int64)
+            starts[:, base:] = n * limit + torch.arange(n + 1)
+            ue_starts = starts.numpy()[:, :base].reshape(count, n, batch + 1)
+            ue_starts[:, :, 0] = np.arange(n) * limit
             code = torch.zeros(count, self.slots(batch), batch)
             code[:, base + n] = 1.0                            # the bias's row of ones
             code_np = code.numpy()
             self._buffers[key] = [
-                seg, code, seg[:, :n * limit].view(count, n, limit),
+                seg, starts, code, seg[:, :n * limit].view(count, n, limit), ue_starts[:, :, 1:],
                 code_np[:, :base].reshape(count, n, batch + 1, batch)[:, :, :batch],
                 code_np[:, base:base + n],
                 torch.arange(count * n).view(count, n, 1) * (limit + 1),
@@ -231,29 +238,35 @@ class ThermometerCode:
         return self._buffers[key]
 
     def prepare(self, queue_lengths: np.ndarray, active_ue: np.ndarray, batch: int
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(seg, code)`` of consecutive batches of ``batch`` states: ``seg`` ``(count,
-        rows)`` int64, ``code`` ``(count, slots(batch), batch)`` float32, where ``count =
-        len(queue_lengths) // batch`` (``len`` must be a multiple of ``batch``). The tensors
-        are reused by the next call with the same ``count`` and ``batch``."""
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(seg, starts, code)`` of consecutive batches of ``batch`` states: ``seg``
+        ``(count, rows)`` int64 (each row's segment), ``starts`` ``(count, slots(batch))`` int64
+        (each segment's first row; an empty segment starts where the next one does), ``code``
+        ``(count, slots(batch), batch)`` float32, where ``count = len(queue_lengths) // batch``
+        (``len`` must be a multiple of ``batch``). The tensors are reused by the next call with
+        the same ``count`` and ``batch``."""
         q = np.asarray(queue_lengths)
         m, n, limit, b = len(q), self.ue_count, self.queue_limit, int(batch)
         count = m // b
         if q.ndim != 2 or q.shape[1] != n or count * b != m or count == 0:
             raise ValueError(f"queue lengths of shape {q.shape}: expected (k * {b}, {n})")
-        seg, code, ue_seg, ue_code, active_code, bins0, seg0 = self._buffer(count, b)
+        seg, starts, code, ue_seg, ue_starts, ue_code, active_code, bins0, seg0 = \
+            self._buffer(count, b)
         qb = np.ascontiguousarray(np.clip(q, 0, limit).astype(np.int16, copy=False)
                                   .reshape(count, b, n).transpose(0, 2, 1))   # (count, N, b)
+        ranked = np.sort(qb, axis=2)
         # segment k < b of UE i: is q_i of the sample at least the k-th shortest queue
-        np.greater_equal(qb[:, :, None, :], np.sort(qb, axis=2)[:, :, :, None], out=ue_code,
+        np.greater_equal(qb[:, :, None, :], ranked[:, :, :, None], out=ue_code,
                          casting="unsafe")
+        # segment k >= 1 of UE i starts at row j = (k-1)-th shortest queue + 1
+        np.add(ranked, (np.arange(n) * limit).reshape(1, n, 1), out=ue_starts)
         np.equal(np.asarray(active_ue).reshape(count, 1, b), np.arange(n).reshape(1, n, 1),
                  out=active_code, casting="unsafe")
         # segment of row (i, j): i * (b + 1) + how many of the batch's q_i are below j
         below = torch.bincount((torch.from_numpy(qb) + bins0).view(-1),
                                minlength=count * n * (limit + 1)).view(count, n, limit + 1)
         torch.add(torch.cumsum(below, 2)[:, :, :limit], seg0, out=ue_seg)
-        return seg, code
+        return seg, starts, code
 
 
 class _Buffers:
@@ -391,26 +404,26 @@ class FlatMlp:
         Returns ``count``."""
         if self.code is None:
             raise RuntimeError("run_states needs FlatMlp(..., thermometer=(ue_count, limit))")
-        seg, code = self.code.prepare(queue_lengths, active_ue, batch)
+        seg, starts, code = self.code.prepare(queue_lengths, active_ue, batch)
         count = int(seg.shape[0])
         buf = self._scratch(batch)
         first = self._first.get(batch)
         if first is None:
             slots = self.code.slots(batch)
             first = self._first[batch] = [self.A[0].t(), self.gA[0].t(),
-                                          torch.zeros(slots, self.sizes[1]),
+                                          torch.arange(self.code.rows),
                                           torch.empty(slots, self.sizes[1])]
         with torch.no_grad():
             if self._public is None:
-                return self.chunk(seg, code, negY, logits, 0, count, batch, self.A, self.AwT,
-                                  self.gA, first, buf.lists, *self._adam, float(lr0),
+                return self.chunk(seg, starts, code, negY, logits, 0, count, batch, self.A,
+                                  self.AwT, self.gA, first, buf.lists, *self._adam, float(lr0),
                                   float(decay), int(iteration), self.beta1, self.beta2,
                                   self.eps)
             h, inv_b = buf.lists, 1.0 / batch
-            w0t, g0t, s0, gs0 = first
+            w0t, g0t, rows, gs = first
             for k in range(count):
                 s = k * batch
-                thermometer_forward_backward(seg[k], code[k], w0t, g0t, s0, gs0,
+                thermometer_forward_backward(seg[k], starts[k], code[k], w0t, g0t, rows, gs,
                                              negY.narrow(0, s, batch),
                                              logits.narrow(0, s, batch), inv_b, self.A,
                                              self.AwT, self.gA, h[0], h[1], h[2], h[3],

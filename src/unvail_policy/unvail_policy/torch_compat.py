@@ -77,7 +77,7 @@ class PublicAdam:
 def _reference_adam(p: torch.Tensor, g: torch.Tensor, lrs: tuple[float, ...], beta1: float,
                     beta2: float, eps: float) -> torch.Tensor:
     """Adam's update as torch documents it (``torch.optim.Adam``, no weight decay), in float64;
-    building a ``torch.optim.Adam`` here would import ``torch._dynamo`` (seconds) at import."""
+    building a ``torch.optim.Adam`` here would import ``torch._dynamo``, which is slow."""
     p, g = p.double(), g.double()
     m, v = torch.zeros_like(p), torch.zeros_like(p)
     for t, lr in enumerate(lrs, start=1):

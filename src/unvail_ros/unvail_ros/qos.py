@@ -5,11 +5,11 @@ loses a message; protocol topics are transient-local so that a reader matched a 
 gets the first message of a run. ``/clock`` is published reliably; rclpy's time sources subscribe
 best-effort (compatible), the recorder reliably.
 
-Protocol writers also offer automatic liveliness with a lease of ``LIVELINESS_LEASE_S``: DDS
-itself asserts it from the writer's process, so the BS's liveliness events say within about a
-lease that a UE or the UAV died (``kill -9``) or was stopped (``kill -STOP`` stops every thread,
-DDS's too), and that it is back (``SIGCONT``, or a new process). Readers that request no lease
-(the default, infinite) stay compatible. See docs/faults.md.
+``LIVELINESS_QOS`` is the QoS of each node's liveliness writer (``unvail_ros.alive``): automatic
+liveliness with a lease of ``LIVELINESS_LEASE_S``, so the BS's liveliness events say within
+about a lease that a UE, the UAV or a recorder died (``kill -9``) or was stopped (``kill
+-STOP``), and that it is back. The protocol writers keep the default (infinite) lease: a finite
+one there costs every write. See docs/faults.md.
 """
 
 from __future__ import annotations
@@ -31,9 +31,7 @@ LIVELINESS_LEASE_S = 2.0
 
 PROTOCOL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                          liveliness=LivelinessPolicy.AUTOMATIC,
-                          liveliness_lease_duration=Duration(seconds=LIVELINESS_LEASE_S))
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TELEMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)

@@ -76,10 +76,15 @@ UAV_BATTERY = "/uav/battery"
 #: every ``telemetry_period`` events (``unvail_ros.scene``).
 SCENE = "/scene"
 DIAGNOSTICS = "/diagnostics"
-#: ``std_msgs/Empty``, never published: a recorder's writer here carries its DDS liveliness
-#: (``unvail_ros.qos.LIVELINESS_QOS``), which the BS watches (a recorder has no other writer).
+#: ``std_msgs/Empty``, a few a second: each UE's, the UAV's and a recorder's writer here
+#: carries its DDS liveliness, which the BS watches (``unvail_ros.alive``, docs/faults.md).
+UAV_ALIVE = "/uav/alive"
 RECORDER_ALIVE = "/recorder/alive"
 EMPTY = "std_msgs/msg/Empty"
+
+
+def ue_alive_topic(ue: int) -> str:
+    return f"/ue_{ue}/alive"
 
 
 def poll_topic(ue: int) -> str:

@@ -24,6 +24,7 @@ from unvail_model.errors import ConfigError
 from unvail_model.policy import Observation, Policy
 from unvail_model.uav import Action, UavModel
 from unvail_ros import topics
+from unvail_ros.alive import start_alive
 from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
@@ -95,6 +96,7 @@ class UavNode(Node):
             self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
                                      PROTOCOL_QOS, raw=True)
         use_raw_clock(self)
+        self._alive = start_alive(self, topics.UAV_ALIVE)   # for the BS (faults)
         # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out
         from .human_hook import HumanHook
 

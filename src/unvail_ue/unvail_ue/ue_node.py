@@ -23,6 +23,7 @@ from unvail_model.clock import run_span
 from unvail_model.errors import ConfigError
 from unvail_model.ue import UeMobility, UeModel
 from unvail_ros import topics
+from unvail_ros.alive import start_alive
 from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
@@ -88,6 +89,7 @@ class UeNode(Node):
         self.create_subscription(fma, topics.grant_topic(i), self.on_grant, PROTOCOL_QOS,
                                  raw=True)
         use_raw_clock(self)
+        self._alive = start_alive(self, topics.ue_alive_topic(i))   # for the BS (faults)
 
     @property
     def sector(self) -> int:

@@ -37,9 +37,10 @@ from unvail_model.clock import run_span
 from unvail_model.config import ScenarioConfig
 from unvail_model.errors import ConfigError
 from unvail_ros import topics as graph_topics
+from unvail_ros.alive import start_alive
 from unvail_ros.compat import drain_subscriptions
 from unvail_ros.params import declare, declare_scenario, get
-from unvail_ros.qos import LIVELINESS_QOS, RECORDER_QOS
+from unvail_ros.qos import RECORDER_QOS
 
 from .errors import BagError
 from .files import bag_custom_data
@@ -138,9 +139,8 @@ class BagRecorderNode(Node):
                                                       default_bag_path())
         self.bag = BagWriter(path, custom_data=bag_custom_data(scenario, engine=engine))
         self.path = self.bag.path
-        # Never published: its DDS liveliness tells the BS this recorder lives (docs/faults.md).
-        self._alive = self.create_publisher(graph_topics.msg_class(graph_topics.EMPTY),
-                                            graph_topics.RECORDER_ALIVE, LIVELINESS_QOS)
+        # Its DDS liveliness tells the BS this recorder lives (docs/faults.md).
+        self._alive = start_alive(self, graph_topics.RECORDER_ALIVE)
         self._subs: list[Subscription] = []
         self._pending: set[str] = set()  # wanted topics whose type is not known yet
         self._skipped: set[str] = set()

@@ -264,11 +264,11 @@ def _decompress(data: bytes, compression: str) -> bytes:
     raise BagError(f"unknown chunk compression {compression!r}")
 
 
-def scan_mcap(path: Path, on_messages: Any = None) -> TornScan:
-    """Read ``path``'s data section up to its end or its first unreadable byte; hand each
-    chunk's messages to ``on_messages(scan, messages)`` in file order. The file is read
-    whole into memory only if it is small; large files are read chunk record by chunk
-    record."""
+def scan_mcap(path: Path, on_messages: Any = None, *, skim: bool = False) -> TornScan:
+    """Read ``path``'s data section up to its end or its first unreadable byte, one record
+    at a time; hand each chunk's messages to ``on_messages(scan, messages)`` in file order.
+    ``skim``: complete chunks are counted by their headers, not read (the torn tail still
+    is): what was lost, and the metadata records, without decoding the whole file."""
     size = path.stat().st_size
     scan = TornScan(path=path, size=size)
     with path.open("rb") as f:
@@ -293,7 +293,9 @@ def scan_mcap(path: Path, on_messages: Any = None) -> TornScan:
                 scan.data_end = True
                 break
             whole = pos + 9 + length <= size
-            if op in (_OP_CHUNK, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_METADATA):
+            if skim and whole and op == _OP_CHUNK:
+                scan.complete_chunks += 1
+            elif op in (_OP_CHUNK, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_METADATA):
                 body = _read_body(f, pos + 9, length, size)
                 messages = _top_record(scan, op, body, whole)
                 if messages and on_messages is not None:
@@ -467,7 +469,7 @@ def recover_bag(bag: str | Path, out: str | Path | None = None, *,
     src_bag = Path(bag)
     mcap = torn_mcap_file(src_bag)
     folder = mcap.parent if src_bag.is_file() else src_bag
-    pre = scan_mcap(mcap)  # metadata, schemas; no messages kept in memory
+    pre = scan_mcap(mcap, skim=True)  # what was lost, metadata records
     if pre.closed and pre.torn_at is None and out is None:
         from .mcap import read_mcap_summary
 
@@ -493,10 +495,10 @@ def recover_bag(bag: str | Path, out: str | Path | None = None, *,
     report_topics: dict[str, int] = {}
     writer = None
     try:
-        note = {"complete_chunks": pre.complete_chunks,
-                "salvaged_from_torn_chunk": pre.salvaged, "lost_bytes": pre.lost_bytes,
+        note = {"chunks": pre.complete_chunks, "salvaged_from_torn_chunk": pre.salvaged,
+                "lost_bytes": pre.lost_bytes,
                 "lost_log_time_range_ns": list(pre.torn_chunk_times or ()) or None,
-                "corrupt_chunks": pre.bad_chunks, "source": mcap.name}
+                "source": mcap.name}
         writer = BagWriter(work, custom_data={**data, RECOVERED_KEY: json.dumps(
             note, sort_keys=True)})
         conns: dict[int, Any] = {}

@@ -1,11 +1,14 @@
 """``unvail demo``: the whole pipeline on a small embedded default (``make demo``).
 
-Expert runs recorded as bags through the ROS graph -> data set -> training (``full``
-features, the paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on 50
-fresh runs' first frame, recorded as bags with the direct engine, labelled by the expert,
-retrained; docs/dagger.md) -> closed-loop evaluation in the graph -> figures and report.
-Sizes: ``unvail.experiments.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames,
-closed loop over 2 runs of 10 frames per scenario).
+Expert runs recorded as bags (direct engine: the graph's bags, byte for byte; ``--engine
+graph`` records through the ROS graph) -> data set -> training (``full`` features, the
+paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on 25 fresh runs'
+first frame, recorded as bags with the direct engine, labelled by the expert, retrained;
+docs/dagger.md) -> closed-loop evaluation in the ROS graph (the expert's runs beside the
+training, on the other core) -> figures and report. Sizes:
+``unvail.experiments.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames, closed
+loop over 2 runs of 10 frames per scenario). Independent steps run at once on ``--workers``
+processes (default: every CPU); the numbers do not depend on it.
 
 Without ``--out`` it writes into a fresh ``runs/demo/<YYYYmmdd-HHMMSS>/`` (``runs/demo/latest``
 points at it), so it never overwrites anything; with ``--out`` the folder must be empty unless
@@ -73,7 +76,18 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
         frames_default=None if base.dagger_frames else "--frames", scratch=False)
     p.add_argument("--dagger-features", choices=("full", "paper"), nargs="+", default=None,
                    help=f"learners DAgger improves (default {' '.join(base.dagger_features)})")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--graph-runs", type=int, default=None,
+                   help="with --eval-engine direct: also run the headline closed loop (the "
+                        "configured scenario, expert and first learner) in the ROS graph on "
+                        f"its first N runs, checked equal (default {base.graph_runs})")
+    p.add_argument("--eval-chunk-runs", type=int, default=None,
+                   help="closed-loop runs per step (the results do not depend on it; default "
+                        f"{base.eval_chunk_runs})")
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes that run independent steps at once (recording, "
+                        "the two trainings, closed loops); 1: one step after another in this "
+                        "process; the numbers are the same (default 0: every CPU)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or step lines")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -113,10 +127,28 @@ def print_headline(result: Any) -> None:
              "energy exp", "energy bc", "session e/bc", "agreement", "accuracy"), rows,
             title=f"learner '{features}' vs expert, closed loop, mean per frame (paper: "
                   "longest session 160/158; accuracy on changed rates 79.44 %)"))
+    g = getattr(result, "graph_check", None) or {}
+    if g:
+        print()
+        print(format_table(
+            ("policy", "scenario", "runs", "events", "events/s", "frames identical"),
+            [[who, c["scenario"], f"{c['runs'][0]}..{c['runs'][-1]}", c["events"],
+              f"{c['events_per_second']:.0f}", "yes" if c["identical"] else "NO"]
+             for who, c in g.items()],
+            title="the headline closed loop in the ROS graph against the direct engine"))
+    cpu = getattr(result, "cpu", {}) or {}
+    proc = getattr(result, "cpu_seconds", {}) or {}
     print()
-    print(format_table(("step", "seconds"),
-                       [[k, f"{v:.1f}"] for k, v in result.timings.items()],
-                       title="wall time"))
+    print(format_table(("phase", "wall seconds", "step seconds", "CPU seconds"),
+                       [[k, f"{v:.1f}", f"{cpu[k]:.1f}" if k in cpu else "",
+                         f"{proc[k]:.1f}" if k in proc else ""]
+                        for k, v in result.timings.items()],
+                       title=f"wall time ({getattr(result, 'workers', 1)} worker(s); phases "
+                             "overlap)"))
+    idle = getattr(result, "idle_estimate", {}) or {}
+    if idle:
+        print("the steps' CPU seconds scheduled on idle CPUs: "
+              + ", ".join(f"{v:.0f} s on {w} worker(s)" for w, v in idle.items()))
 
 
 def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
@@ -131,15 +163,17 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
                        dagger_frames=args.dagger_frames, dagger_epochs=args.dagger_epochs,
                        dagger_augment=args.dagger_augment,
                        dagger_features=(tuple(args.dagger_features) if args.dagger_features
-                                        else None))
+                                        else None),
+                       graph_runs=args.graph_runs, eval_chunk_runs=args.eval_chunk_runs)
     config = args.config or default_config()
     out = prepare_out_dir(args.out, default_root=Path("runs") / base.name, force=args.force)
     print(f"unvail {base.name}: {cfg.describe()}")
     print(f"writing into {relative_to_cwd(out)}/")
     command = " ".join(["unvail", *[shlex.quote(a) for a in sys.argv[1:]]]) if Path(
         sys.argv[0]).name == "unvail" else f"unvail {base.name}"
-    result = run_pipeline(cfg, out, config_file=config, progress=not args.quiet, log=print,
-                          command=command)
+    quiet = (lambda _msg: None) if args.quiet else print
+    result = run_pipeline(cfg, out, config_file=config, progress=not args.quiet, log=quiet,
+                          command=command, workers=args.workers or None)
     print_headline(result)
     print(f"\nreport: {relative_to_cwd(result.report) if result.report else '-'} "
           f"(figures and CSVs in {relative_to_cwd(out)}/eval_*/, "

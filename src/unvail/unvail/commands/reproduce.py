@@ -1,12 +1,19 @@
 """``unvail reproduce``: the whole pipeline at the paper's scale (``make reproduce``).
 
 10 expert training runs x 50 frames x 1000 events and 2 test runs (other run indices, so other
-random streams), recorded through the ROS graph (``--engine direct`` writes the same bags
-much faster); 40 epochs for both feature sets, then 4 DAgger rounds for the ``full`` learner
-(docs/dagger.md); closed loop on the paper scenario and both new-rates scenarios, each three
-runs of 50 frames per policy. Measured on the 2-core machine before DAgger and with one
-closed-loop run: 16 min in the graph (record 415 s, training 177 + 172 s, closed loop 116 +
-62 s, report 10 s); with ``--engine direct`` the recording took 87 s instead.
+random streams), recorded with the direct engine (the graph's bags, byte for byte; ``--engine
+graph`` records through the ROS graph); 40 epochs for both feature sets, then 4 DAgger rounds
+for the ``full`` learner (docs/dagger.md); closed loop on the paper scenario and both
+new-rates scenarios, 30 runs of 50 frames per policy in the direct engine, with 95 %
+intervals of the paired differences, and the headline (paper scenario, ``full`` learner and
+expert) on its first 5 runs in the ROS graph too, checked equal to the direct engine's frames
+(``--graph-runs``; ``--eval-engine graph`` runs every closed loop in the graph).
+
+Independent steps run at once on ``--workers`` processes (default: every CPU): the two
+recordings, the two trainings, the expert's closed loops beside the trainings, the learners'
+closed loops in stretches of ``--eval-chunk-runs`` runs. The numbers do not depend on the
+number of workers (tests/test_pipeline_steps.py); ``pipeline.json`` has each step's start,
+end and worker.
 """
 
 from __future__ import annotations

@@ -62,6 +62,11 @@ __all__ = [
     "write_evaluation",
     "relative_difference",
     "load_scenarios",
+    "assemble_evaluation",
+    "scenario_labels",
+    "offline_accuracy",
+    "merge_closed_loops",
+    "write_closed_loop",
 ]
 
 #: Per-frame metrics compared between the policies (``FrameMetrics`` fields).
@@ -464,15 +469,91 @@ def evaluate_model(model_dir: Path | None, scenarios: Sequence[ScenarioConfig], 
         accuracy = _offline_accuracy(model, sc, first_run) if model is not None else None
         results.append(ScenarioEvaluation(label=label, scenario=sc, expert=expert,
                                           learner=mine, accuracy=accuracy))
+    return assemble_evaluation(model_dir, features, results, engine=engine,
+                               first_run=first_run, learner_name=learner.name,
+                               test_paths=test_paths, table=(training, confusion,
+                                                             confusion_source),
+                               wall_time=time.perf_counter() - start)
+
+
+def assemble_evaluation(model_dir: Path | None, features: str | None,
+                        results: list[ScenarioEvaluation], *, engine: str, first_run: int,
+                        learner_name: str, wall_time: float, test_paths: Sequence[Path] = (),
+                        table: tuple[dict[str, dict[str, Any]], list[list[int]] | None,
+                                     str | None] | None = None) -> Evaluation:
+    """The ``Evaluation`` of closed loops already run (``evaluate_model``'s last step; the
+    pipeline runs the closed loops as parallel steps and assembles them with this).
+    ``table``: ``training_table``'s result (default: from ``model_dir``'s ``metrics.json``)."""
+    training, confusion, confusion_source = (table if table is not None
+                                             else training_table(model_dir))
     settings: dict[str, Any] = {"engine": engine, "first_run": first_run,
                 "test": [str(p) for p in test_paths],
-                "learner": learner.name, "scenarios": [s.name for s in scenarios],
+                "learner": learner_name, "scenarios": [s.scenario.name for s in results],
                 "training": _training_info(model_dir)}
     return Evaluation(model_dir=Path(model_dir) if model_dir is not None else None,
                       features=features, training=training, confusion=confusion,
                       confusion_source=confusion_source, scenarios=results,
                       settings=settings, history=_read_history(model_dir),
-                      wall_time=time.perf_counter() - start)
+                      wall_time=wall_time)
+
+
+def scenario_labels(scenarios: Sequence[ScenarioConfig]) -> list[str]:
+    """The label of each scenario in reports and file names (unique, in order)."""
+    taken: set[str] = set()
+    return [_label(sc, taken) for sc in scenarios]
+
+
+def offline_accuracy(model_dir: Path, scenario: ScenarioConfig, first_run: int
+                     ) -> dict[str, Any]:
+    """The checkpoint's accuracy on the expert's states of ``scenario``'s runs from
+    ``first_run`` (``ScenarioEvaluation.accuracy``)."""
+    from unvail_policy import load_checkpoint
+
+    return _offline_accuracy(load_checkpoint(model_dir, scenario=scenario), scenario,
+                             first_run)
+
+
+def merge_closed_loops(parts: Sequence[ClosedLoop]) -> ClosedLoop:
+    """One policy's closed loop from loops over consecutive stretches of runs, in run order.
+
+    Every run draws from its own streams and the policy is reset per run, so the frames, runs
+    and agreement counts equal one loop over all the runs; ``wall_time`` is the parts' sum.
+    """
+    if not parts:
+        raise EvaluationError("no closed loop to merge")
+    if len({p.policy for p in parts}) != 1:
+        raise EvaluationError("closed loops of different policies cannot be merged: "
+                              + ", ".join(sorted({p.policy for p in parts})))
+    parts = sorted(parts, key=lambda p: min((f.run for f in p.frames), default=0))
+    agreement: dict[tuple[int, int], list[int]] | None = None
+    if any(p.agreement is not None for p in parts):
+        agreement = {}
+        for p in parts:
+            agreement.update(p.agreement or {})
+    wall = sum(p.wall_time for p in parts)
+    events = sum(p.events for p in parts)
+    run_time = sum(p.events / p.events_per_second for p in parts if p.events_per_second)
+    return ClosedLoop(policy=parts[0].policy, frames=[f for p in parts for f in p.frames],
+                      runs=[r for p in parts for r in p.runs], events=events, wall_time=wall,
+                      events_per_second=events / run_time if run_time else 0.0,
+                      completed=all(p.completed for p in parts), agreement=agreement)
+
+
+def write_closed_loop(loop: ClosedLoop, scenario: ScenarioConfig, engine: str,
+                      out_dir: Path) -> None:
+    """``frames.csv`` and ``summary.json`` of ``loop`` in ``out_dir`` (what ``closed_loop``
+    writes as it streams)."""
+    from unvail_model.output import frames_csv_text
+    from unvail_model.summary import summary_dict
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "frames.csv", frames_csv_text(loop.frames))
+    run_time = loop.events / loop.events_per_second if loop.events_per_second else 0.0
+    write_json_atomic(out / "summary.json", summary_dict(
+        engine=engine, policy=loop.policy, scenario=scenario, runs=loop.runs,
+        frames=loop.frames, wall_time=loop.wall_time, run_time=run_time,
+        completed=loop.completed, interrupted=False))
 
 
 # -- files ------------------------------------------------------------------------------------

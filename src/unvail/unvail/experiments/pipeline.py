@@ -2,14 +2,22 @@
 closed-loop evaluation -> report. ``unvail demo`` and ``unvail reproduce`` are this function
 with two embedded configurations (``DEMO``, ``REPRODUCE``).
 
+It runs as a graph of steps (``plan_steps``, run by ``unvail.experiments.steps.run_steps`` on
+a pool of worker processes): the training and test recordings; one training per feature set
+once both exist; the expert's closed loops (which need no training) in stretches of
+``eval_chunk_runs`` runs; each learner's stretches and offline accuracy once it is trained;
+then its evaluation (the stretches merged) and figures. A step's value depends only on its
+arguments, so any number of workers gives the same numbers.
+
 Output folder layout (``out``)::
 
     data/            unvail record's outputs: train_bag/, test_bag/ (rosbag2/MCAP), train.npz,
-                     test.npz, record.json
+                     test.npz, record.json; dagger_<features>/ (DAgger's rounds)
     model_<features>/  checkpoint, history.csv, metrics.json (unvail train)
     eval_<features>/   metrics.json, CSVs, figures, report.md (unvail evaluate)
+    graph_check/     the headline closed loop in the ROS graph (``graph_runs``), per policy
     report.md        every learner's tables and figures, with the paper's numbers beside ours
-    pipeline.json    the configuration, each step's wall time and the headline numbers
+    pipeline.json    the configuration, each step's start, end and worker, the headline numbers
 
 Runs: the training set is runs ``0 .. train_runs-1``, the test set the next ``test_runs`` runs
 (``unvail record``), the closed-loop evaluation starts at run ``eval_first_run`` (1000), so no
@@ -21,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import platform
 import shutil
@@ -35,23 +44,25 @@ from unvail_model import __version__
 from unvail_model.errors import UnvailError
 from unvail_model.output import write_json_atomic
 
+from ..report.tables import rel
 from .evaluate import (
     DEFAULT_FIRST_RUN,
     ClosedLoop,
     Evaluation,
-    evaluate_model,
     load_scenarios,
+    offline_accuracy,
     scenario_files,
     write_evaluation,
 )
 from .runner import ENGINES
+from .steps import Ref, Step, available_cpus, run_steps, simulate
 
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
            "DAGGER_DEFAULTS", "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline",
-           "relative_to_cwd"]
+           "relative_to_cwd", "plan_steps", "paired_intervals", "INTERVAL_METRICS"]
 
 #: What ``run_pipeline`` writes at the top of ``out`` (``--force`` removes exactly these).
-OUTPUTS = ("data", "report.md", "pipeline.json")
+OUTPUTS = ("data", "report.md", "pipeline.json", "graph_check")
 _OUTPUT_PREFIXES = ("model_", "eval_")
 
 
@@ -86,6 +97,8 @@ class PipelineConfig:
     dagger_lr: float | None = None    # their learning rate (None: the recipe's)
     dagger_augment: int = 0           # perturbed, expert-labelled copies per visited state
     dagger_features: tuple[str, ...] = ("full",)   # the learners DAgger improves
+    eval_chunk_runs: int = 5          # closed-loop runs per step (a fixed split, see plan_steps)
+    graph_runs: int = 0               # the headline's first runs also in the graph (direct eval)
     note: str = ""
 
     def __post_init__(self) -> None:
@@ -95,12 +108,12 @@ class PipelineConfig:
             if not isinstance(v, int) or v < 1:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
                                     "integer >= 1")
-        for name in ("dagger_rounds", "dagger_frames", "dagger_augment"):
+        for name in ("dagger_rounds", "dagger_frames", "dagger_augment", "graph_runs"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
                                     "integer >= 0")
-        for name in ("dagger_runs", "dagger_epochs"):
+        for name in ("dagger_runs", "dagger_epochs", "eval_chunk_runs"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
@@ -171,23 +184,31 @@ class PipelineConfig:
 DAGGER_DEFAULTS: dict[str, Any] = {"dagger_rounds": 4, "dagger_runs": 50, "dagger_frames": 1,
                                    "dagger_epochs": 5, "dagger_lr": 3e-4, "dagger_augment": 1}
 
-#: ``unvail demo``: sized by measurement: 251 s on the 2-core machine (graph recording 110 000
-#: events with the bag recorder 47 s; training 170 s, of which 40 epochs on 80 000 samples
-#: ~55 s and 4 DAgger rounds of 25 fresh runs (+ their perturbed copies) ~95 s; closed loop
-#: 120 000 events in 26 s). With 50 runs per round, as ``reproduce``, it took 296 s for the
-#: same closed-loop agreement within noise (99.95 against 99.80 %). Fewer training runs cost
-#: accuracy fast (BC test accuracy 94.7 % with 6 runs, 96.1 % with 8, 98.5 % with 10, measured
-#: with the earlier features and the direct engine's samples).
+#: ``unvail demo``: sized by measurement: 251 s on the 2-core machine with everything in one
+#: process (graph recording 110 000 events with the bag recorder 47 s; training 170 s, of
+#: which 40 epochs on 80 000 samples ~55 s and 4 DAgger rounds of 25 fresh runs (+ their
+#: perturbed copies) ~95 s; closed loop 120 000 events in 26 s). With 50 runs per round, as
+#: ``reproduce``, it took 296 s for the same closed-loop agreement within noise (99.95
+#: against 99.80 %). Fewer training runs cost accuracy fast (BC test accuracy 94.7 % with 6
+#: runs, 96.1 % with 8, 98.5 % with 10, measured with the earlier features and the direct
+#: engine's samples). The expert is recorded with the direct engine (the graph's bags, byte
+#: for byte); every closed loop runs in the ROS graph, the expert's beside the training.
 DEMO = PipelineConfig(
     name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=2, eval_frames=10,
-    features=("full",), **{**DAGGER_DEFAULTS, "dagger_runs": 25}, note="demo scale")
+    features=("full",), record_engine="direct", eval_engine="graph",
+    **{**DAGGER_DEFAULTS, "dagger_runs": 25}, note="demo scale")
 
-#: ``unvail reproduce``: the paper's scale; closed loop: five runs of 50 frames per scenario
-#: and policy (the paper's figures show one; one run's mean EDT per frame swings by tens of
-#: per cent with a single early drop). DAgger for the ``full`` learner.
+#: ``unvail reproduce``: the paper's scale. The expert is recorded with the direct engine (the
+#: graph's bags, byte for byte, ~5x faster). Closed loop: 30 runs of 50 frames per scenario
+#: and policy in the direct engine, for the 95 % intervals of the paired differences (with
+#: 20 runs the drops' interval is about +-0.1 %, the mean EDT's +-5 to 15 %: one early drop
+#: moves a run's mean EDT by tens of per cent), and the headline (paper scenario, ``full``
+#: learner and expert) on its first 5 runs in the ROS graph too, the learner inside the UAV
+#: node, checked frame for frame against the direct engine. DAgger for the ``full`` learner.
 REPRODUCE = PipelineConfig(
-    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=5,
-    eval_frames=50, features=("full", "paper"), **DAGGER_DEFAULTS, note="the paper's scale")
+    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=30,
+    eval_frames=50, features=("full", "paper"), record_engine="direct", eval_engine="direct",
+    graph_runs=5, **DAGGER_DEFAULTS, note="the paper's scale")
 
 
 @dataclass
@@ -202,12 +223,21 @@ class PipelineResult:
     evaluations: dict[str, Evaluation] = field(default_factory=dict)
     report: Path | None = None
     command: str = ""
+    workers: int = 1
+    steps: dict[str, dict[str, Any]] = field(default_factory=dict)   # start, end, seconds
+    cpu: dict[str, float] = field(default_factory=dict)   # per phase: its steps' seconds
+    graph_check: dict[str, dict[str, Any]] = field(default_factory=dict)
+    idle_estimate: dict[str, float] = field(default_factory=dict)   # workers -> seconds
+    cpu_seconds: dict[str, float] = field(default_factory=dict)   # per phase
 
     def to_dict(self) -> dict[str, Any]:
         cfg = dataclasses.asdict(self.config)
         return {"format": "unvail-pipeline", "format_version": 1, "config": cfg,
                 "out_dir": str(self.out_dir), "command": self.command,
-                "timings": self.timings,
+                "workers": self.workers, "timings": self.timings, "step_seconds": self.cpu,
+                "cpu_seconds": self.cpu_seconds,
+                "steps": self.steps, "graph_check": self.graph_check,
+                "idle_estimate": self.idle_estimate,
                 "record": self.record, "training": self.training,
                 "headline": headline(self),
                 "report": str(self.report) if self.report else None,
@@ -230,7 +260,8 @@ def headline(result: PipelineResult) -> dict[str, Any]:
                 "longest_session_expert": c["longest_session_run"]["expert"],
                 "longest_session_learner": c["longest_session_run"]["learner"],
                 "agreement": s.learner.agreement_rate,
-                "accuracy": (s.accuracy or {}).get("accuracy")}
+                "accuracy": (s.accuracy or {}).get("accuracy"),
+                "intervals": paired_intervals(s)}
         d = (result.training.get(features) or {}).get("dagger")
         if d:
             entry["dagger"] = {"rounds": len([r for r in d["rounds"] if r["total_samples"]]),
@@ -285,24 +316,17 @@ def prepare_out_dir(out: Path | None, *, default_root: Path, force: bool = False
     return out
 
 
-def _timed(timings: dict[str, float], name: str) -> Callable[[], None]:
-    start = time.perf_counter()
-
-    def done() -> None:
-        timings[name] = time.perf_counter() - start
-    return done
-
-
 def _header(result: PipelineResult, config_file: Path) -> str:
     cfg = result.config
-    t = result.timings
     rec = result.record.get("sets", {})
     lines = [f"# UnVAIL-ROS {cfg.name}: behavioural cloning of the expert", "",
              cfg.describe() + ".", "",
              f"Scenario `{config_file}`; expert recorded in the **{cfg.record_engine}** "
-             f"engine, closed loop in the **{cfg.eval_engine}** engine. Pipeline: expert bags "
-             "(rosbag2/MCAP) → data set (`.npz`) → training → closed-loop evaluation → this "
-             "report.", ""]
+             f"engine, closed loop in the **{cfg.eval_engine}** engine"
+             + (f" (and, for the headline, the first {cfg.graph_runs} run(s) in the ROS "
+                "graph, checked equal)" if _graph_check_runs(cfg) else "")
+             + ". Pipeline: expert bags (rosbag2/MCAP) → data set (`.npz`) → training → "
+             "closed-loop evaluation → this report.", ""]
     rows = []
     for name in ("train", "test"):
         s = rec.get(name)
@@ -312,109 +336,416 @@ def _header(result: PipelineResult, config_file: Path) -> str:
     if rows:
         lines += ["| data set | runs | events | samples | recorded in |", "|---|---|---|---|---|",
                   *rows, ""]
-    lines += ["| step | wall time |", "|---|---|"]
-    lines += [f"| {k} | {v:.1f} s |" for k, v in t.items()]
-    lines += ["", f"Command: `{result.command or 'unvail ' + cfg.name}` (every option in "
-              "`pipeline.json`).", ""]
+    lines += _interval_lines(result)
+    lines += _graph_check_lines(result)
+    lines += [f"Steps on {result.workers} worker process(es); wall time of each phase (from "
+              "its first step's start to its last step's end; phases overlap), the sum of "
+              "its steps' wall seconds and of their CPU seconds:", "",
+              "| phase | wall time | step seconds | CPU seconds |", "|---|---|---|---|"]
+    lines += [f"| {k} | {v:.1f} s | {result.cpu.get(k, v):.1f} s | "
+              + (f"{result.cpu_seconds[k]:.1f} s |" if k in result.cpu_seconds else "– |")
+              for k, v in result.timings.items()]
+    if result.idle_estimate:
+        lines += ["", "The steps' CPU seconds scheduled as here on idle CPUs (what a loaded "
+                  "machine would have taken unloaded): "
+                  + ", ".join(f"{v:.0f} s on {w} worker(s)"
+                              for w, v in result.idle_estimate.items()) + "."]
+    lines += ["", f"Command: `{result.command or 'unvail ' + cfg.name}` (every option and "
+              "each step's start and end in `pipeline.json`).", ""]
     return "\n".join(lines)
 
 
-def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
-                 progress: bool = True, log: Callable[[str], None] = print,
-                 command: str = "") -> PipelineResult:
-    """Run ``cfg`` into ``out_dir`` (prepared by ``prepare_out_dir``). ``command`` (the
-    command line, for the report) is only recorded."""
-    from .record import record_dataset
+def _interval_lines(result: PipelineResult) -> list[str]:
+    rows = []
+    for features, ev in result.evaluations.items():
+        for s in ev.scenarios:
+            iv = paired_intervals(s)
+            cells = []
+            for m in INTERVAL_METRICS:
+                d = iv[m]
+                cells.append(f"{rel(d['relative'])} [{rel(d['relative_low'])}, "
+                             f"{rel(d['relative_high'])}]")
+            rows.append(f"| {features} | {s.label} | {iv['runs']} | " + " | ".join(cells)
+                        + " |")
+    if not rows:
+        return []
+    return ["Learner against the expert, closed loop: the mean paired difference per frame "
+            "(learner minus expert, run by run, relative to the expert's mean) with its 95 % "
+            "t-interval over runs. One early drop moves a run's mean EDT by tens of per cent, "
+            "so its interval stays wide; drops are tight.", "",
+            "| learner | scenario | runs | " + " | ".join(INTERVAL_METRICS) + " |",
+            "|---|---|---|" + "---|" * len(INTERVAL_METRICS), *rows, ""]
 
-    out = Path(out_dir)
-    result = PipelineResult(out_dir=out, config=cfg, command=command)
-    timings = result.timings
-    start = time.perf_counter()
-    files = scenario_files(config_file, cfg.new_rates)
-    scenarios = load_scenarios(files, runs=cfg.eval_runs, frames=cfg.eval_frames,
-                               seed=cfg.scenario_seed)
-    ev = cfg.events(scenarios[0].events_per_frame)
 
-    log(f"[1/4] recording the expert: {cfg.train_runs} training + {cfg.test_runs} test runs x "
-        f"{cfg.frames} frames ({ev['record']:,} events) through the {cfg.record_engine} engine")
-    done = _timed(timings, "record")
-    data = out / "data"
-    result.record = record_dataset(config=config_file, out=data, engine=cfg.record_engine,
-                                   runs=cfg.train_runs, frames=cfg.frames,
-                                   test_runs=cfg.test_runs, seed=cfg.scenario_seed,
-                                   telemetry_period=cfg.telemetry_period, force=True,
-                                   progress=progress)
-    done()
-    if result.record.get("interrupted"):
+def _graph_check_lines(result: PipelineResult) -> list[str]:
+    g = result.graph_check
+    if not g:
+        return []
+    rows = [f"| {who} | {c['scenario']} | {c['runs'][0]}..{c['runs'][-1]} | {c['events']} | "
+            f"{c['events_per_second']:.0f} | {'yes' if c['identical'] else '**NO**'} |"
+            for who, c in g.items()]
+    return ["The headline closed loop in the ROS graph (the learner back inside the UAV node), "
+            "against the same runs of the direct engine:", "",
+            "| policy | scenario | runs | events | events/s (graph) | frames identical |",
+            "|---|---|---|---|---|---|", *rows, ""]
+
+
+#: Metrics of the paired intervals in the report and ``pipeline.json``.
+INTERVAL_METRICS = ("edt", "dropped", "energy")
+
+
+def paired_intervals(s: Any, confidence: float = 0.95) -> dict[str, Any]:
+    """Per metric of ``INTERVAL_METRICS``: the mean over runs of the per-run paired difference
+    of the mean per frame (learner minus expert) and its t-interval, absolute and relative
+    to the expert's mean (``ScenarioEvaluation`` ``s``)."""
+    from .sweep import t_interval
+
+    e = {(f.run, f.frame): f for f in s.expert.frames}
+    lr = {(f.run, f.frame): f for f in s.learner.frames}
+    keys = sorted(e.keys() & lr.keys())
+    runs = sorted({k[0] for k in keys})
+    out: dict[str, Any] = {"runs": len(runs), "confidence": confidence}
+    for m in INTERVAL_METRICS:
+        exp_run, diff_run = [], []
+        for r in runs:
+            ks = [k for k in keys if k[0] == r]
+            me = sum(float(getattr(e[k], m)) for k in ks) / len(ks)
+            ml = sum(float(getattr(lr[k], m)) for k in ks) / len(ks)
+            exp_run.append(me)
+            diff_run.append(ml - me)
+        scale = abs(sum(exp_run) / len(exp_run)) if exp_run else 0.0
+        d, lo, hi = t_interval(diff_run, confidence)
+
+        def relative(v: float, scale: float = scale) -> float | None:
+            return v / scale if scale and not math.isnan(v) else None
+
+        out[m] = {"difference": d, "low": lo, "high": hi, "relative": relative(d),
+                  "relative_low": relative(lo), "relative_high": relative(hi)}
+    return out
+
+
+def _graph_check_runs(cfg: PipelineConfig) -> int:
+    """Runs of the headline closed loop also run in the graph (0: none, or all are)."""
+    return min(cfg.graph_runs, cfg.eval_runs) if cfg.eval_engine != "graph" else 0
+
+
+# -- the steps (module-level functions: worker processes receive them by reference) ---------
+def _record_step(config_file: Path, data: Path, name: str, first: int, count: int,
+                 cfg: PipelineConfig, progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    from unvail_model.config import scenario_from_file
+
+    from .record import record_set
+
+    entry, parameters, interrupted = record_set(
+        scenario_from_file(config_file), data, name, first, count, engine=cfg.record_engine,
+        frames=cfg.frames, seed=cfg.scenario_seed, telemetry_period=cfg.telemetry_period,
+        force=True, progress=progress)
+    if interrupted:
         raise KeyboardInterrupt
-    _write_state(result)
+    return entry, parameters
 
+
+def _train_step(cfg: PipelineConfig, features: str, out: Path, config_file: Path,
+                progress: bool) -> dict[str, Any]:
     from unvail_model.config import scenario_from_file
     from unvail_policy.dagger import dagger_from_files
     from unvail_policy.train import train_from_files
 
     from .collector import BagCollector
+    from .steps import step_log
 
-    for i, features in enumerate(cfg.features, start=1):
-        dagger = cfg.dagger(features)
-        log(f"[2/4] training ({features} features, {cfg.epochs} epochs, batch "
-            f"{cfg.batch_size}"
-            + (f", then {dagger.rounds} DAgger round(s)" if dagger else "")
-            + f") [{i}/{len(cfg.features)}]")
-        done = _timed(timings, f"train_{features}")
-        common: dict[str, Any] = {
-            "features": features, "out_dir": out / f"model_{features}", "epochs": cfg.epochs,
-            "batch_size": cfg.batch_size, "seed": cfg.seed, "progress": progress}
-        train_files = ([data / "train.npz"], [data / "test.npz"])
-        if dagger is None:
-            tr = train_from_files(*train_files, **common)
-        else:
-            sc = scenario_from_file(config_file)
-            if cfg.scenario_seed is not None:
-                sc = sc.replace(seed=cfg.scenario_seed)
-            collector_dir = data / f"dagger_{features}"
-            tr = dagger_from_files(
-                *train_files, **common, config=dagger, scenario=sc, log=log,
-                before=cfg.eval_first_run, where=f"scenario {config_file}",
-                make_collector=functools.partial(BagCollector.from_plan, out_dir=collector_dir))
-        done()
-        result.training[features] = {**tr.metrics_dict(), "seconds": tr.seconds,
-                                     "steps": tr.steps}
-        if dagger is not None:
-            result.training[features]["dagger"] = tr.model.provenance.get("dagger")
-        for name in result.training[features]:
-            if isinstance(result.training[features][name], dict):
-                result.training[features][name].pop("confusion", None)
+    data = out / "data"
+    dagger = cfg.dagger(features)
+    common: dict[str, Any] = {
+        "features": features, "out_dir": out / f"model_{features}", "epochs": cfg.epochs,
+        "batch_size": cfg.batch_size, "seed": cfg.seed, "progress": progress}
+    train_files = ([data / "train.npz"], [data / "test.npz"])
+    if dagger is None:
+        tr = train_from_files(*train_files, **common)
+    else:
+        sc = scenario_from_file(config_file)
+        if cfg.scenario_seed is not None:
+            sc = sc.replace(seed=cfg.scenario_seed)
+        tr = dagger_from_files(
+            *train_files, **common, config=dagger, scenario=sc, log=step_log,
+            before=cfg.eval_first_run, where=f"scenario {config_file}",
+            make_collector=functools.partial(BagCollector.from_plan,
+                                             out_dir=data / f"dagger_{features}"))
+    training: dict[str, Any] = {**tr.metrics_dict(), "seconds": tr.seconds, "steps": tr.steps}
+    if dagger is not None:
+        training["dagger"] = tr.model.provenance.get("dagger")
+    for name in training:
+        if isinstance(training[name], dict):
+            training[name].pop("confusion", None)
+    return training
+
+
+def _closed_loop_step(scenario: Any, model_dir: Path | None, engine: str, first_run: int,
+                      out_dir: Path | None, progress: bool) -> ClosedLoop:
+    """The expert (``model_dir`` None) or the checkpoint's learner (with its agreement) on
+    ``scenario``'s runs from ``first_run``."""
+    from unvail_model.policy import ExpertPolicy
+
+    from .evaluate import closed_loop
+
+    if model_dir is None:
+        return closed_loop(scenario, ExpertPolicy(), engine=engine, first_run=first_run,
+                           out_dir=out_dir, progress=progress)
+    from unvail_policy import BcPolicy, load_checkpoint
+
+    model = load_checkpoint(model_dir, scenario=scenario)
+    return closed_loop(scenario, BcPolicy(model, source=f"checkpoint {model_dir}"),
+                       engine=engine, first_run=first_run, out_dir=out_dir, progress=progress,
+                       track_agreement=True)
+
+
+def _evaluation_step(cfg: PipelineConfig, model_dir: Path, eval_dir: Path,
+                     scenarios: list[Any], labels: list[str],
+                     experts: list[list[ClosedLoop]], learners: list[list[ClosedLoop]],
+                     accuracies: list[dict[str, Any]]) -> Evaluation:
+    """Merge the closed-loop steps of one learner into its ``Evaluation``; write it."""
+    from unvail_policy import load_checkpoint
+
+    from .evaluate import (
+        ScenarioEvaluation,
+        assemble_evaluation,
+        merge_closed_loops,
+        write_closed_loop,
+    )
+
+    model = load_checkpoint(model_dir, scenario=scenarios[0])
+    for sc in scenarios[1:]:
+        model.check_fits(sc, source=f"checkpoint {model_dir}")
+    results = []
+    for sc, label, e_parts, l_parts, acc in zip(scenarios, labels, experts, learners,
+                                                accuracies, strict=True):
+        expert, learner = merge_closed_loops(e_parts), merge_closed_loops(l_parts)
+        for who, loop in (("expert", expert), ("learner", learner)):
+            write_closed_loop(loop, sc, cfg.eval_engine, eval_dir / "runs" / label / who)
+        results.append(ScenarioEvaluation(label=label, scenario=sc, expert=expert,
+                                          learner=learner, accuracy=acc))
+    wall = sum(c.wall_time for r in results for c in (r.learner,))
+    evaluation = assemble_evaluation(model_dir, model.features.name, results,
+                                     engine=cfg.eval_engine, first_run=cfg.eval_first_run,
+                                     learner_name=results[0].learner.policy, wall_time=wall)
+    evaluation.settings["command"] = f"unvail {cfg.name}"
+    write_evaluation(evaluation, eval_dir)
+    return evaluation
+
+
+def _graph_check(graph: ClosedLoop, direct: ClosedLoop, scenario: str) -> dict[str, Any]:
+    """Whether the graph's frames equal the direct engine's for the graph's runs."""
+    runs = sorted({f.run for f in graph.frames})
+    mine = [f for f in direct.frames if f.run in set(runs)]
+    return {"scenario": scenario, "runs": runs, "events": graph.events,
+            "events_per_second": graph.events_per_second, "wall_time": graph.wall_time,
+            "identical": graph.frames == mine and graph.completed,
+            "agreement": graph.agreement_rate}
+
+
+def _chunks(first: int, count: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(size, first + count - a)) for a in range(first, first + count, size)]
+
+
+#: Estimated seconds per event on one core (orders ready steps only).
+_COST = {"record_graph": 1 / 2750, "record_direct": 1 / 14000, "loop_graph": 1 / 4500,
+         "expert_direct": 1 / 500000, "learner_direct": 1 / 50000}
+
+
+def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: list[Any], *,
+               progress: bool) -> list[Step]:
+    """The pipeline's steps (``unvail.experiments.steps``). Which steps exist and how the
+    closed loops are split into stretches of ``eval_chunk_runs`` runs depend on ``cfg``
+    only, never on the number of workers, so every worker count gives the same values."""
+    from .evaluate import scenario_labels
+
+    data = out / "data"
+    epf = scenarios[0].events_per_frame
+    rec_cost = _COST[f"record_{cfg.record_engine}"] * cfg.frames * epf
+    steps = [Step("record_train", _record_step, (config_file, data, "train", 0,
+                                                 cfg.train_runs, cfg, progress),
+                  cost=rec_cost * cfg.train_runs),
+             Step("record_test", _record_step, (config_file, data, "test", cfg.train_runs,
+                                                cfg.test_runs, cfg, progress),
+                  cost=rec_cost * cfg.test_runs)]
+    samples = cfg.train_runs * cfg.frames * epf
+    for f in cfg.features:
+        d = cfg.dagger(f)
+        epochs = cfg.epochs + (d.rounds * d.epochs * 1.5 if d else 0)
+        cost = samples * epochs * (18e-6 if f == "full" else 9e-6)
+        steps.append(Step(f"train_{f}", _train_step, (cfg, f, out, config_file, progress),
+                          after=("record_train", "record_test"), cost=cost))
+    labels = scenario_labels(scenarios)
+    loop_events = cfg.eval_frames * epf
+    chunks = _chunks(cfg.eval_first_run, cfg.eval_runs, cfg.eval_chunk_runs)
+    engine = cfg.eval_engine
+    expert_cost = _COST["loop_graph" if engine == "graph" else "expert_direct"] * loop_events
+    learner_cost = _COST["loop_graph" if engine == "graph" else "learner_direct"] * loop_events
+    for sc, label in zip(scenarios, labels, strict=True):
+        for a, n in chunks:
+            steps.append(Step(f"expert_{label}_{a}", _closed_loop_step,
+                              (sc.replace(runs=n), None, engine, a, None, progress),
+                              cost=expert_cost * n))
+    for f in cfg.features:
+        model_dir = out / f"model_{f}"
+        for sc, label in zip(scenarios, labels, strict=True):
+            for a, n in chunks:
+                steps.append(Step(f"{f}_{label}_{a}", _closed_loop_step,
+                                  (sc.replace(runs=n), model_dir, engine, a, None, progress),
+                                  after=(f"train_{f}",), cost=learner_cost * n))
+            steps.append(Step(f"accuracy_{f}_{label}", offline_accuracy,
+                              (model_dir, sc, cfg.eval_first_run), after=(f"train_{f}",),
+                              cost=3e-6 * cfg.eval_runs * loop_events))
+        steps.append(Step(
+            f"evaluate_{f}", _evaluation_step,
+            (cfg, model_dir, out / f"eval_{f}", scenarios, labels,
+             [[Ref(f"expert_{lb}_{a}") for a, _ in chunks] for lb in labels],
+             [[Ref(f"{f}_{lb}_{a}") for a, _ in chunks] for lb in labels],
+             [Ref(f"accuracy_{f}_{lb}") for lb in labels]), cost=3.0))
+        steps.append(Step(f"report_{f}", _report_step, (out / f"eval_{f}",),
+                          after=(f"evaluate_{f}",), cost=5.0))
+    k = _graph_check_runs(cfg)
+    if k:
+        sc = scenarios[0].replace(runs=k)
+        g_cost = _COST["loop_graph"] * loop_events * k
+        steps.append(Step(f"graph_expert_{labels[0]}", _closed_loop_step,
+                          (sc, None, "graph", cfg.eval_first_run,
+                           out / "graph_check" / labels[0] / "expert", progress),
+                          cost=g_cost))
+        f = cfg.features[0]
+        steps.append(Step(f"graph_{f}_{labels[0]}", _closed_loop_step,
+                          (sc, out / f"model_{f}", "graph", cfg.eval_first_run,
+                           out / "graph_check" / labels[0] / "learner", progress),
+                          after=(f"train_{f}",), cost=g_cost))
+    return steps
+
+
+def _report_step(eval_dir: Path) -> Path:
+    from ..report.report import write_report
+
+    return write_report(eval_dir)
+
+
+def _phase(name: str) -> str:
+    """The phase of a step in the timings table."""
+    if name.startswith(("record_", "train_", "report_")):
+        return name.split("_")[0] if not name.startswith("train_") else name
+    if name.startswith("expert_"):
+        return "closed_loop_expert"
+    if name.startswith("graph_"):
+        return "graph_check"
+    if name.startswith(("accuracy_", "evaluate_")):
+        return "evaluate_" + name.split("_")[1]
+    return "evaluate_" + name.split("_")[0]
+
+
+def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
+                 progress: bool = True, log: Callable[[str], None] = print,
+                 command: str = "", workers: int | None = None) -> PipelineResult:
+    """Run ``cfg`` into ``out_dir`` (prepared by ``prepare_out_dir``) as steps on ``workers``
+    processes (default: every CPU; 1: in this process, one step after another; the values are
+    the same). ``command`` (the command line, for the report) is only recorded."""
+    from .record import clear_outputs, record_report
+
+    out = Path(out_dir)
+    nworkers = workers if workers is not None else available_cpus()
+    if nworkers < 1:
+        raise PipelineError(f"--workers {nworkers}: allowed >= 1 (0 or none: every CPU)")
+    result = PipelineResult(out_dir=out, config=cfg, command=command, workers=nworkers)
+    files = scenario_files(config_file, cfg.new_rates)
+    scenarios = load_scenarios(files, runs=cfg.eval_runs, frames=cfg.eval_frames,
+                               seed=cfg.scenario_seed)
+    ev = cfg.events(scenarios[0].events_per_frame)
+    data = out / "data"
+    data.mkdir(parents=True, exist_ok=True)
+    clear_outputs(data, force=True)
+    steps = plan_steps(cfg, out, config_file, scenarios,
+                       progress=progress and nworkers == 1)
+    log(f"{len(steps)} steps on {nworkers} worker(s): recording {ev['record']:,} expert events "
+        f"({cfg.record_engine} engine), {len(cfg.features)} training(s), closed loops of "
+        f"{ev['evaluate']:,} events ({cfg.eval_engine} engine"
+        + (f"; the headline's first {_graph_check_runs(cfg)} run(s) also in the graph"
+           if _graph_check_runs(cfg) else "") + ")")
+    record = record_report(engine=cfg.record_engine, config=config_file)
+    result.record = record
+    t0 = time.perf_counter()
+
+    def started(step: Step, worker: int) -> None:
+        if not (step.name.startswith(("expert_", "accuracy_")) or _is_chunk(step.name, cfg)):
+            log(f"[{time.perf_counter() - t0:6.1f} s] start {step.name} (worker {worker})")
+
+    def done(res: Any) -> None:
+        result.steps[res.name] = {"start": res.start, "end": res.end, "seconds": res.seconds,
+                                  "cpu_seconds": res.cpu, "worker": res.worker}
+        if res.name.startswith("record_"):
+            entry, parameters = res.value
+            record["sets"][res.name.split("_", 1)[1]] = entry
+            if res.name == "record_test":   # the scenario as last run (unvail record's)
+                record["scenario"] = parameters
+            if len(record["sets"]) == 2:
+                record["sets"] = {k: record["sets"][k] for k in ("train", "test")}
+                write_json_atomic(data / "record.json", record)
+        elif res.name.startswith("train_"):
+            result.training[res.name.split("_", 1)[1]] = res.value
+        elif res.name.startswith("evaluate_"):
+            result.evaluations[res.name.split("_", 1)[1]] = res.value
+        if not (res.name.startswith(("expert_", "accuracy_")) or _is_chunk(res.name, cfg)):
+            log(f"[{time.perf_counter() - t0:6.1f} s] done  {res.name} in {res.seconds:.1f} s")
+        _timings(result)
         _write_state(result)
 
-    expert_cache: dict[Any, ClosedLoop] = {}
-    for i, features in enumerate(cfg.features, start=1):
-        log(f"[3/4] closed-loop evaluation of the {features} learner against the expert "
-            f"({len(scenarios)} scenario(s), {cfg.eval_runs} run(s) x {cfg.eval_frames} "
-            f"frames, {cfg.eval_engine} engine) [{i}/{len(cfg.features)}]")
-        done = _timed(timings, f"evaluate_{features}")
-        evaluation = evaluate_model(out / f"model_{features}", scenarios,
-                                    engine=cfg.eval_engine, first_run=cfg.eval_first_run,
-                                    out_dir=out / f"eval_{features}", progress=progress,
-                                    expert_cache=expert_cache, log=log)
-        evaluation.settings["command"] = f"unvail {cfg.name}"
-        write_evaluation(evaluation, out / f"eval_{features}")
-        done()
-        result.evaluations[features] = evaluation
-        _write_state(result)
+    values = run_steps(steps, workers=nworkers, on_start=started, on_done=done)
+    # What the same steps would take on idle CPUs: their measured CPU seconds list-scheduled
+    # as run_steps does (an estimate for a loaded machine, where wall times stretch).
+    cpu_s = {n: st["cpu_seconds"] for n, st in result.steps.items()}
+    result.idle_estimate = {str(w): simulate(steps, cpu_s, w) for w in sorted({1, nworkers})}
+    result.training = {f: result.training[f] for f in cfg.features}
+    result.evaluations = {f: result.evaluations[f] for f in cfg.features}
+    k = _graph_check_runs(cfg)
+    if k:
+        label = result.evaluations[cfg.features[0]].scenarios[0].label
+        first = result.evaluations[cfg.features[0]].scenarios[0]
+        result.graph_check = {
+            "expert": _graph_check(values[f"graph_expert_{label}"].value, first.expert, label),
+            "learner": _graph_check(values[f"graph_{cfg.features[0]}_{label}"].value,
+                                    first.learner, label)}
+        for who, c in result.graph_check.items():
+            if not c["identical"]:
+                log(f"WARNING: the {who}'s closed loop in the ROS graph differs from the direct "
+                    f"engine's on runs {c['runs']}; see {out / 'graph_check'}")
+    _timings(result)
+    from ..report.report import write_pipeline_report
 
-    log("[4/4] figures and report")
-    done = _timed(timings, "report")
-    from ..report.report import write_pipeline_report, write_report
-
-    for features in cfg.features:
-        write_report(out / f"eval_{features}")
-    done()
-    timings["total"] = time.perf_counter() - start
     result.report = write_pipeline_report(out, [out / f"eval_{f}" for f in cfg.features],
                                           _header(result, config_file), render=False)
+    result.timings["total"] = time.perf_counter() - t0
     _write_state(result)
     return result
+
+
+def _is_chunk(name: str, cfg: PipelineConfig) -> bool:
+    return any(name.startswith(f"{f}_") for f in cfg.features)
+
+
+def _timings(result: PipelineResult) -> None:
+    """Each phase's wall time (first start to last end of its steps) and step seconds."""
+    spans: dict[str, list[float]] = {}
+    cpu: dict[str, float] = {}
+    proc: dict[str, float] = {}
+    for name, st in result.steps.items():
+        ph = _phase(name)
+        lo, hi = spans.get(ph, [st["start"], st["end"]])
+        spans[ph] = [min(lo, st["start"]), max(hi, st["end"])]
+        cpu[ph] = cpu.get(ph, 0.0) + st["seconds"]
+        proc[ph] = proc.get(ph, 0.0) + st.get("cpu_seconds", 0.0)
+    order = ["record", *[f"train_{f}" for f in result.config.features], "closed_loop_expert",
+             *[f"evaluate_{f}" for f in result.config.features], "graph_check", "report"]
+    total = result.timings.get("total")
+    result.timings = {ph: spans[ph][1] - spans[ph][0] for ph in order if ph in spans}
+    result.cpu = {ph: cpu[ph] for ph in order if ph in cpu}
+    result.cpu_seconds = {ph: proc[ph] for ph in order if ph in proc}
+    if total is not None:
+        result.timings["total"] = total
 
 
 def _write_state(result: PipelineResult) -> None:

@@ -133,6 +133,10 @@ class PolicySpec:
         return out
 
 
+#: Policies that need a person at a terminal: never in a sweep.
+_INTERACTIVE = ("human",)
+
+
 def parse_policies(text: str | Sequence[str]) -> list[PolicySpec]:
     """``expert,max_queue,bc:runs/bc,dag=bc:runs/dag`` -> specs, in order.
 
@@ -151,9 +155,10 @@ def parse_policies(text: str | Sequence[str]) -> list[PolicySpec]:
         if "=" in item:
             label, item = (s.strip() for s in item.split("=", 1))
         name, _, model = item.partition(":")
-        if name not in POLICY_NAMES:
-            raise SweepError(f"--policies: unknown policy {name!r}; choose among "
-                             f"{', '.join(POLICY_NAMES)} (bc as bc:CHECKPOINT_DIR)")
+        choices = [n for n in POLICY_NAMES if n not in _INTERACTIVE]
+        if name not in choices:
+            raise SweepError(f"--policies: {name!r} is not a policy a sweep can run; choose "
+                             f"among {', '.join(choices)} (bc as bc:CHECKPOINT_DIR)")
         if name == "bc" and not model:
             raise SweepError(f"--policies: {raw.strip()!r} needs a checkpoint folder, as "
                              "bc:runs/bc")
@@ -234,10 +239,15 @@ def rate_vectors(base: ScenarioConfig, permutations: int, *, seed: int | None = 
         out.append(RatesVector(f"perm{len(out)}", v,
                                "UE i gets rate " + ", ".join(f"{j}" for j in order)
                                + " of the configured list"))
+    labels = {v.label for v in out}
     for e in extra:
         if tuple(e.rates) not in seen:
             seen.add(tuple(e.rates))
-            out.append(e)
+            label, i = e.label, 2
+            while label in labels:   # labels name the cells' files: keep them unique
+                label, i = f"{e.label}_{i}", i + 1
+            labels.add(label)
+            out.append(RatesVector(label, tuple(e.rates), e.source))
     return out
 
 
@@ -276,7 +286,7 @@ class Cell:
     def key(self) -> str:
         """The cell's file name stem (stable across runs: label and load)."""
         safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in self.vector.label)
-        return f"{safe}_load{self.load:g}"
+        return f"{safe}_load{self.load:.10g}"
 
     def to_dict(self) -> dict[str, Any]:
         return {"key": self.key, "rates": self.vector.label, "base_rates": list(

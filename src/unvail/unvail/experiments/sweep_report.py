@@ -95,7 +95,7 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
     height = 2.9 * nrows + 0.9
     fig = Figure(figsize=(3.6 * cols, height))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, cols, squeeze=False, sharex=True)
+    axes = fig.subplots(nrows, cols, squeeze=False)
     table = []
     for idx, vec in enumerate(vectors):
         ax = axes[idx // cols][idx % cols]
@@ -105,9 +105,10 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
             if not pts:
                 continue
             x = [p[0] for p in pts]
-            colour = _COLOURS[j % len(_COLOURS)]
+            expert = pol == "expert"   # drawn on top, dashed: learners often lie under it
+            colour = "black" if expert else _COLOURS[j % len(_COLOURS)]
             ax.plot(x, [p[1] for p in pts], marker="o", ms=3, lw=1.2, color=colour,
-                    label=pol)
+                    label=pol, ls="--" if expert else "-", zorder=5 if expert else 2)
             lo = [p[2] if not math.isnan(p[2]) else p[1] for p in pts]
             hi = [p[3] if not math.isnan(p[3]) else p[1] for p in pts]
             ax.fill_between(x, lo, hi, color=colour, alpha=0.18, lw=0)
@@ -119,7 +120,7 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
             ax.set_yscale("log")
         if idx % cols == 0:
             ax.set_ylabel(ylabel, fontsize=8)
-        if idx // cols == nrows - 1:
+        if idx + cols >= len(vectors):   # no panel below this one
             ax.set_xlabel("load (× every arrival rate)", fontsize=8)
         ax.tick_params(labelsize=7)
     for idx in range(len(vectors), nrows * cols):
@@ -127,7 +128,7 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 7), fontsize=8,
                frameon=False)
-    fig.subplots_adjust(left=0.08 if cols > 1 else 0.2, right=0.98, top=1 - 0.45 / height,
+    fig.subplots_adjust(left=0.08 if cols > 1 else 0.2, right=0.98, top=1 - 0.6 / height,
                         bottom=0.75 / height + 0.35 / height * (len(labels) > 7),
                         wspace=0.25, hspace=0.35)
     fig.suptitle(f"{title}: mean over paired runs, 95 % t-interval bands", fontsize=10)
@@ -145,10 +146,12 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
 
 def _winners(rows: list[dict[str, Any]], metric: str, vectors: Sequence[str],
              loads: Sequence[float], policies: Sequence[str]) -> list[str]:
-    """A markdown table: per rates vector and load, the policy with the best mean."""
+    """A markdown table: per rates vector and load, the policy with the best mean (``*``: its
+    paired difference against the expert is significant), then the wins per policy."""
     more = SUMMARY_METRICS[metric]
     head = "| rates \\ load | " + " | ".join(f"{x:g}" for x in loads) + " |"
     lines = [head, "|---|" + "---|" * len(loads)]
+    wins: dict[str, int] = {}
     for vec in vectors:
         cells = []
         for load in loads:
@@ -158,9 +161,15 @@ def _winners(rows: list[dict[str, Any]], metric: str, vectors: Sequence[str],
                 cells.append("–")
                 continue
             best = max(r["mean"] for r in cand) if more else min(r["mean"] for r in cand)
-            won = [r["policy"] for r in cand if r["mean"] == best]
-            cells.append(", ".join(won))
+            won = [r for r in cand if r["mean"] == best]
+            for r in won:
+                wins[r["policy"]] = wins.get(r["policy"], 0) + 1
+            cells.append(", ".join(r["policy"] + ("*" if r["significant"] else "")
+                                   for r in won))
         lines.append(f"| {vec} | " + " | ".join(cells) + " |")
+    order = sorted(wins.items(), key=lambda kv: (-kv[1], policies.index(kv[0])))
+    lines += ["", "Cells won: " + ", ".join(f"{p} {n}" for p, n in order) + " (`*`: the "
+              "winner differs from the expert significantly, paired 95 % interval)."]
     return lines
 
 

@@ -64,6 +64,7 @@ SOURCE_ROOT = Path(__file__).resolve().parents[3]
 BUILD_TIMEOUT_S = 600
 LOG_TAIL_LINES = 60
 _KEPT_BUILDS = 3
+_STALE_S = 3600.0
 
 
 class ColconError(UnvailError):
@@ -170,7 +171,8 @@ def cached_install(src: Path = SOURCE_ROOT, cache: Path | None = None,
                    *, log: bool = True) -> Path:
     """The install base of a colcon build of ``src``'s current content: built into
     ``cache/<digest>`` on first use (a lock keeps concurrent launches from building twice),
-    reused while ``src`` is unchanged. Older builds beyond the last few are removed."""
+    reused while ``src`` is unchanged. Builds beyond the last few, unused for an hour, are
+    removed."""
     root = cache if cache is not None else _cache_root()
     digest = source_digest(src)
     base = root / digest
@@ -190,9 +192,19 @@ def cached_install(src: Path = SOURCE_ROOT, cache: Path | None = None,
 
 
 def _prune(root: Path, keep: str) -> None:
-    builds = sorted((p for p in root.iterdir() if (p / "BUILD_OK").exists() and p.name != keep),
-                    key=lambda p: (p / "BUILD_OK").stat().st_mtime, reverse=True)
+    """Remove builds beyond the newest few that no launch used for an hour (a launch that
+    runs may still need its build to restart a node)."""
+    import time
+
+    def used(p: Path) -> float:  # a build that never finished: when it was started
+        return ((p / "BUILD_OK") if (p / "BUILD_OK").exists() else p).stat().st_mtime
+
+    builds = sorted((p for p in root.iterdir() if p.is_dir() and p.name != keep),
+                    key=used, reverse=True)
+    stale = time.time() - _STALE_S
     for old in builds[_KEPT_BUILDS - 1:]:
+        if used(old) > stale:
+            continue
         with contextlib.suppress(OSError):
             with _locked(root / f"{old.name}.lock"):
                 shutil.rmtree(old, ignore_errors=True)

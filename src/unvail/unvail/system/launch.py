@@ -10,16 +10,30 @@ this module is the launcher, and it adds what a plain ``&`` loop lacks:
 - progress: one line per finished frame, read from the BS's ``frames.csv`` as it grows;
 - signals: SIGINT or SIGTERM goes to the BS first (it finishes the current event and writes
   ``summary.json``), then the other nodes are stopped; a second signal sends SIGTERM to every
-  node, a third SIGKILL. The exit code is the BS's (128 + N if it died of signal N);
+  node, a third SIGKILL. The exit code is the BS's (128 + N if it died of signal N); when a
+  node fails before the graph started (the BS would wait for it until its
+  ``discovery_timeout``), the launch stops at once with 2 (a node's parameter error) or 3;
 - no leftovers: each node is the leader of its own process group, and a group still alive
   after a grace period is killed with SIGKILL; the nodes get SIGTERM if the launcher itself
   dies (``PR_SET_PDEATHSIG``); Fast DDS shared-memory files that the nodes created and left
-  behind (a node killed with SIGKILL cannot remove them) are removed at the end, the ones
-  still locked by a live process are kept (the rule of ``fastdds shm clean``);
+  behind (a node killed with SIGKILL leaves all of its own, a clean exit some port files) are
+  removed at the end, the ones a live process maps or locks are kept (``shm_leftovers``);
 - respawn: a UE, UAV or recorder that dies is started again at once with the same arguments
-  (the recorder into a new bag, ``<bag>_1``, ``<bag>_2``, ..., after its torn bag is
-  recovered in place), so that the BS, waiting for the node to rejoin, can re-run the
-  interrupted run (the BS's side: parameters ``response_timeout``, ``rejoin_timeout``).
+  (the recorder into a new bag, ``<bag>_1``, ``<bag>_2``, ...), so that the BS, waiting for
+  the node to rejoin, can re-run the interrupted run (the BS's side: parameters
+  ``response_timeout``, ``rejoin_timeout``); a node that dies within ``QUICK_DEATH_S`` of
+  its start ``RESPAWN_LIMIT`` times in a row is given up. Without respawn a dead node is
+  reported and the BS decides (it exits with its "node lost" code after ``rejoin_timeout``);
+- torn bags: the bag of a recorder that died without closing it is recovered in place
+  (``unvail.bags.recover``, with the scenario in its ``custom_data``, which a torn bag lacks),
+  at once when the recorder is respawned, else when the launch ends.
+
+The executables: those of ``--install-base`` when given; else, in a checkout, a colcon build
+of its ``src/`` kept in ``~/.cache/unvail/colcon/<digest of src>`` (built on first use, about
+5 s, rebuilt when a file changes), so the processes run the code of this checkout, exactly as
+``ros2 run`` would after ``colcon build``; else (an installed ``unvail`` without sources) the
+ones ``ros2 run`` finds through a sourced ``AMENT_PREFIX_PATH``. ``python -m`` of the entry
+points would skip the build but would not be what ``ros2 run`` starts.
 
 Each node's output goes to ``<out>/logs/<node>.log``; a node that fails has its last lines
 printed.
@@ -65,6 +79,8 @@ __all__ = [
 #: Seconds a node gets to exit after SIGINT (the recorder: to close its bag) before SIGKILL.
 GRACE_S = 10.0
 _POLL_S = 0.05
+#: The BS's exit code for a graph that never became ready (``unvail_bs.faults``).
+EXIT_NOT_READY = 3
 #: A node that dies this soon after its start, ``RESPAWN_LIMIT`` times in a row, is not
 #: restarted again (it fails on its own: a bad parameter, an existing bag path).
 QUICK_DEATH_S = 5.0
@@ -119,6 +135,8 @@ class LaunchResult:
     bags: list[Path] = field(default_factory=list)
     shm_removed: int = 0
     pids: dict[str, int] = field(default_factory=dict)
+    #: set when a node failed before the graph started (2: its parameters; 3: otherwise)
+    early_failure: int | None = None
 
 
 # -- isolation ------------------------------------------------------------------------------------
@@ -560,7 +578,15 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                 for n in nodes.values():
                     if n is bs or n.stopping or n.poll() is None:
                         continue
-                    _on_death(n, options, scenario, result, say)
+                    given_up = not _on_death(n, options, scenario, result, say)
+                    if given_up and not frames_csv.exists() and not bs.stopping:
+                        # The graph never started and cannot now: do not wait for the BS's
+                        # discovery_timeout.
+                        say(f"{n.name} failed before the graph started; stopping the launch")
+                        failed = n.poll()
+                        result.early_failure = 2 if failed == 2 else EXIT_NOT_READY
+                        bs.stopping = True
+                        bs.signal(signal.SIGINT)
                 time.sleep(_POLL_S)
             result.bs_code = bs.poll()
             _progress(follower, result, options.progress, total, start, say)
@@ -582,7 +608,10 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
             result.shm_removed = clean_shm(shm_before)
     code = result.bs_code
     result.exit_code = 128 - code if code is not None and code < 0 else (code or 0)
-    if code not in (0, None) and not (result.interrupted and code in (130, -signal.SIGINT)):
+    if result.early_failure is not None:
+        result.exit_code = result.early_failure
+    stopped = result.interrupted or result.early_failure is not None
+    if code not in (0, None) and not (stopped and code in (130, -signal.SIGINT)):
         say(f"bs ended with {describe_code(code)}; last lines of {bs.log}:\n{bs.tail()}")
     say(f"bs ended with {describe_code(code)} after {result.frames} of {total} frames "
         f"({time.monotonic() - start:.1f} s)"
@@ -630,16 +659,17 @@ def _escalate(count: int, handled: int, bs: NodeProcess, nodes: dict[str, NodePr
 
 
 def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfig,
-              result: LaunchResult, say: Callable[[str], None]) -> None:
+              result: LaunchResult, say: Callable[[str], None]) -> bool:
     """A node other than the BS ended on its own: report it and, with ``respawn``, start it
-    again (a recorder into a new bag, its torn bag recovered first)."""
+    again (a recorder into a new bag, its torn bag recovered after). Returns whether it was
+    restarted."""
     code = node.poll()
     what = f"{node.name} (pid {node.pid}) ended with {describe_code(code)}"
     result.deaths.append(what)
     if not options.respawn:
         node.stopping = True  # reported once; the BS decides what happens to the run
         say(f"{what}; not restarted (no --respawn); last lines of {node.log}:\n{node.tail(8)}")
-        return
+        return False
     node.signal(signal.SIGKILL)  # anything the node left in its group
     quick = time.monotonic() - node.started_at < QUICK_DEATH_S
     node.quick_deaths = node.quick_deaths + 1 if quick else 0
@@ -647,7 +677,7 @@ def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfi
         node.stopping = True
         say(f"{what}; it died {node.quick_deaths} times within {QUICK_DEATH_S:.0f} s of its "
             f"start: not restarted again; last lines of {node.log}:\n{node.tail(8)}")
-        return
+        return False
     torn = None
     if node.name == "recorder" and result.bags[-1].exists():  # else: it died before creating it
         torn = result.bags[-1]
@@ -664,6 +694,7 @@ def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfi
                                              if node.name == "recorder" else ""))
     if torn is not None and not (torn / "metadata.yaml").exists():
         _recover_quietly(torn, scenario, say)  # after the restart: the BS waits meanwhile
+    return True
 
 
 def _recover_quietly(bag: Path, scenario: ScenarioConfig, say: Callable[[str], None]) -> None:

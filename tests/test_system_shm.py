@@ -1,0 +1,45 @@
+"""The launcher's clean-up of Fast DDS shared-memory files and its choice of a free domain,
+on real files, locks and sockets."""
+
+from __future__ import annotations
+
+import fcntl
+import socket
+from pathlib import Path
+
+from unvail.system.launch import clean_shm, domain_in_use, shm_files, shm_leftovers
+
+
+def test_only_new_unused_files_are_removed(tmp_path: Path) -> None:
+    # GIVEN a file that was there before, and new ones: a port left without its lock file (as
+    # Fast DDS leaves them on a clean exit), a segment with a free lock, one with a held lock
+    old = tmp_path / "fastrtps_port7400"
+    old.write_bytes(b"x")
+    before = shm_files(tmp_path)
+    for name in ("fastrtps_port7411", "sem.fastrtps_port7411_mutex", "fastrtps_0123456789abcdef",
+                 "fastrtps_0123456789abcdef_el", "fastrtps_fedcba9876543210",
+                 "fastrtps_fedcba9876543210_el", "unrelated_file"):
+        (tmp_path / name).write_bytes(b"x")
+    with open(tmp_path / "fastrtps_fedcba9876543210_el", "ab") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # a live participant holds this segment
+        # WHEN the leftovers are cleaned
+        assert "fastrtps_fedcba9876543210" not in shm_leftovers(before, tmp_path)
+        removed = clean_shm(before, tmp_path)
+    # THEN the new unused ones are gone; the old file, the held segment and others stay
+    assert removed == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "fastrtps_fedcba9876543210", "fastrtps_fedcba9876543210_el", "fastrtps_port7400",
+        "unrelated_file"]
+
+
+def test_a_domain_with_a_bound_port_is_in_use() -> None:
+    # GIVEN a UDP socket bound to a port of some domain's range (7400 + 250 d + offset)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for domain in range(150, 230):
+            try:
+                s.bind(("127.0.0.1", 7400 + 250 * domain + 17))
+            except OSError:
+                continue
+            break
+        # THEN that domain counts as in use
+        assert domain_in_use(domain)
