@@ -17,11 +17,15 @@ Four measurements on the same scenario (default: the paper's, expert, default te
    cross-process hop, measured while nothing else of this benchmark runs.
 
 Then the account: an event is a chain of messages each waiting for the one before, across
-processes. The BS polls the UEs whose buffer can have changed (poll + BSR: 2 hops, on the
-events that poll; the fraction is counted from a direct-engine bag of the same run), then
-X2 -> UAV, grant -> UE, uplink -> UAV, relay -> BS (4 hops, every event). ``/clock``, poses,
-battery and frame metrics are not waited for. Hops per event x one-way latency (half a round
-trip) is the time an event cannot go below with this protocol; the rest is the nodes' work.
+processes. The BS waits for the BSRs of the UEs whose buffer can have changed (poll + BSR: 2
+hops, on the events that wait; the fraction is counted from a direct-engine bag of the same
+run), then X2 -> UAV, grant -> UE, uplink -> UAV, relay -> BS (4 hops, every event).
+``/clock`` (which no node process subscribes), poses, battery, frame metrics and the BSRs of
+UEs polled only for their positions are not waited for. Hops per event x one-way latency
+(half a round trip) is the time an event cannot go below with this protocol; the rest is the
+nodes' work. Per node process: CPU per event split into its main Python thread, Fast DDS's
+receive threads and its timer thread (``/proc/<pid>/task``), context switches, and the
+messages it takes and publishes per event (from the same bag), so CPU per message handled.
 The machine may be loaded by other processes: both sides of every ratio come from this run.
 Always exits 0 unless an argument is invalid.
 """
@@ -195,6 +199,34 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds of each live thread of a process, keyed ``"<kind>:<tid>"`` by kind of
+    thread: ``python`` (the main thread: the executor and every callback), ``dds`` (Fast DDS's
+    receive threads, ``dds.shm.*``, ``dds.udp.*``), ``events`` (``dds.ev.*``: its timers,
+    woken on every reliable write), ``other``; and ``switches``, the process's context
+    switches (voluntary and not)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return out
+    out["switches"] = float(sum(int(line.split()[1]) for line in status.splitlines()
+                                if "ctxt_switches" in line))
+    for tid in tids:
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat.rsplit(")", 1)[1].split()
+        kind = ("python" if tid == str(pid) else "events" if name.startswith("dds.ev")
+                else "dds" if name.startswith("dds.") else "other")
+        out[f"{kind}:{tid}"] = (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
 class CpuSampler:
     """Samples every node process's CPU time at each frame line of a launch: the CPU per
     event of each node while the graph runs (start-up and shutdown excluded)."""
@@ -202,6 +234,7 @@ class CpuSampler:
     def __init__(self) -> None:
         self.pids: dict[str, int] = {}
         self.samples: list[tuple[float, dict[str, float]]] = []
+        self.threads: list[dict[str, dict[str, float]]] = []
         self.lines: list[str] = []
 
     def __call__(self, line: str) -> None:
@@ -213,6 +246,7 @@ class CpuSampler:
         elif re.match(r"run \d+ frame \d+:", line):
             self.samples.append((time.perf_counter(),
                                  {n: _cpu_seconds(pid) for n, pid in self.pids.items()}))
+            self.threads.append({n: _thread_cpu(pid) for n, pid in self.pids.items()})
 
     def per_event(self, events_per_frame: int) -> tuple[dict[str, float], float] | None:
         """(CPU seconds per event of each node, wall seconds per event) between the first
@@ -222,6 +256,22 @@ class CpuSampler:
         (t0, c0), (t1, c1) = self.samples[0], self.samples[-1]
         events = events_per_frame * (len(self.samples) - 1)
         return {n: (c1[n] - c0[n]) / events for n in c0 if n in c1}, (t1 - t0) / events
+
+    def threads_per_event(self, events_per_frame: int) -> dict[str, dict[str, float]]:
+        """``_thread_cpu`` of each node per event, between the first and the last frame."""
+        if len(self.threads) < 2:
+            return {}
+        a, b = self.threads[0], self.threads[-1]
+        events = events_per_frame * (len(self.threads) - 1)
+        out: dict[str, dict[str, float]] = {}
+        for n in a:
+            if n not in b:
+                continue
+            kinds = dict.fromkeys(("python", "dds", "events", "other", "switches"), 0.0)
+            for key, value in b[n].items():   # threads alive at the end (new ones from 0)
+                kinds[key.split(":")[0]] += (value - a[n].get(key, 0.0)) / events
+            out[n] = kinds
+        return out
 
 
 def measure_processes(config: Path, frames: int, telemetry: int, work: Path,
@@ -245,11 +295,37 @@ def measure_processes(config: Path, frames: int, telemetry: int, work: Path,
     return summary["events"], summary["wall_time"], "BS start-up excluded"
 
 
+def node_messages(scenario: Any, per_topic: dict[str, float]) -> dict[str, tuple[float, float]]:
+    """(messages taken, messages published) per event of each node process, from the
+    messages per event of each topic. Counted as a launch without a recorder runs: nothing
+    subscribes ``/clock``, ``/scene`` or ``/diagnostics`` then (the BS does not encode the
+    last two; ``/clock`` goes to no reader), the poses and the battery are published to no
+    reader but published."""
+    from unvail_ros import topics
+
+    n = scenario.ue_count
+    get = per_topic.get
+    out: dict[str, tuple[float, float]] = {}
+    for i in range(n):
+        out[f"ue_{i}"] = (get(topics.poll_topic(i), 0.0) + get(topics.grant_topic(i), 0.0),
+                          get(topics.bsr_topic(i), 0.0) + get(topics.uplink_topic(i), 0.0)
+                          + get(topics.ue_pose_topic(i), 0.0))
+    out["uav"] = (get(topics.X2, 0.0) + sum(get(topics.uplink_topic(i), 0.0) for i in range(n)),
+                  sum(get(topics.grant_topic(i), 0.0) for i in range(n)) + get(topics.RELAY, 0.0)
+                  + get(topics.UAV_POSE, 0.0) + get(topics.UAV_BATTERY, 0.0))
+    out["bs"] = (sum(get(topics.bsr_topic(i), 0.0) for i in range(n)) + get(topics.RELAY, 0.0),
+                 sum(get(topics.poll_topic(i), 0.0) for i in range(n)) + get(topics.X2, 0.0)
+                 + get(topics.FRAME_METRICS, 0.0) + get(topics.CLOCK, 0.0))
+    return out
+
+
 def poll_fraction(scenario: Any, frames: int, telemetry: int,
-                  work: Path) -> tuple[float, float]:
-    """The fraction of events on which the BS polls at least one UE (poll + BSR on the
-    chain), and the messages per event of all topics, counted in the direct engine's bag of
-    the same run (the same messages as the graph's, tested)."""
+                  work: Path) -> tuple[float, float, dict[str, float]]:
+    """The fraction of events on which the BS waits for a BSR (poll + BSR on the chain: a
+    frame's first event, or a polled UE whose last ``next_arrival`` has passed; at the other
+    telemetry events the UEs are polled for their positions but not waited for), the messages
+    per event of all topics, and of each topic, counted in the direct engine's bag of the same
+    run (the same messages as the graph's, tested)."""
     from mcap.reader import make_reader
 
     from unvail.experiments.runner import run_scenario
@@ -259,19 +335,42 @@ def poll_fraction(scenario: Any, frames: int, telemetry: int,
     bag = work / "bag"
     r = run_scenario(scenario, engine="direct", runs=1, frames=frames, bag=bag,
                      telemetry_period=telemetry)
-    unpack = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS)).unpacker(
-        ("run", "event"))
-    polled: set[tuple[float, float]] = set()
-    polls = {topics.poll_topic(i) for i in range(scenario.ue_count)}
+    n, epf = scenario.ue_count, scenario.events_per_frame
+    unpack_poll = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS)
+                              ).unpacker(("run", "event", "time"))
+    unpack_bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS)
+                             ).unpacker(("run", "event", "next_arrival"))
+    names = {topics.poll_topic(i): ("poll", i) for i in range(n)}
+    names.update({topics.bsr_topic(i): ("bsr", i) for i in range(n)})
+    # per UE: (run, event) -> poll time, and -> its BSR's next arrival
+    polls: list[dict[tuple[float, float], float]] = [{} for _ in range(n)]
+    bsrs: list[dict[tuple[float, float], float]] = [{} for _ in range(n)]
     (mcap,) = bag.glob("*.mcap")
     with open(mcap, "rb") as f:
         reader = make_reader(f)
-        for _s, _channel, message in reader.iter_messages(topics=sorted(polls)):
-            polled.add(tuple(unpack(bytes(message.data))))
-        stats = reader.get_summary().statistics
+        for _s, channel, message in reader.iter_messages(topics=sorted(names)):
+            kind, i = names[channel.topic]
+            if kind == "poll":
+                run, event, t = unpack_poll(bytes(message.data))
+                polls[i][(run, event)] = t
+            else:
+                run, event, na = unpack_bsr(bytes(message.data))
+                bsrs[i][(run, event)] = na
+        summary = reader.get_summary()
+        stats = summary.statistics
+        per_topic = {summary.channels[c].topic: count
+                     for c, count in stats.channel_message_counts.items()}
+    waited: set[tuple[float, float]] = set()
+    for i in range(n):
+        last_na = 0.0
+        for key in sorted(polls[i]):
+            if key[1] % epf == 0 or last_na < polls[i][key]:
+                waited.add(key)
+            last_na = bsrs[i].get(key, last_na)
     if not r.events:
-        return 0.0, 0.0
-    return len(polled) / r.events, stats.message_count / r.events
+        return 0.0, 0.0, {}
+    return (len(waited) / r.events, stats.message_count / r.events,
+            {t: c / r.events for t, c in per_topic.items()})
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -297,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
 
-    from unvail.system.launch import free_domain_id
+    from unvail.system.dds import free_domain_id
     from unvail_model import scenario_from_file
 
     config = args.config or Path(__file__).resolve().parents[1] / "config" / "paper.yaml"
@@ -309,6 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} (other processes share them)")
     periods = [tel] if tel == 0 else [tel, 0]
     cpu: tuple[dict[str, float], float] | None = None
+    threads: dict[str, dict[str, float]] = {}
     best: dict[str, tuple[int, float, str]] = {}
     failures: dict[str, str] = {}
 
@@ -336,10 +436,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 keep(name, got)
                 if period == tel and best.get(name) is got:
                     cpu = sampler.per_event(scenario.events_per_frame)
+                    threads = sampler.threads_per_event(scenario.events_per_frame)
             rate, note = measure_round_trips(args.round_trips, domain_id)
             keep("2-process round trips", (args.round_trips, args.round_trips / rate, note)
                  if rate else note)
-        fraction, per_event = poll_fraction(scenario, args.frames, tel, work)
+        fraction, per_event, per_topic = poll_fraction(scenario, args.frames, tel, work)
     rows: list[tuple[str, str]] = []
     names = ["direct engine", "in-process graph",
              *(f"separate processes (telemetry {p or 'off'})" for p in periods),
@@ -372,14 +473,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         floor_us = hops * hop_us
         print(f"\nwhere an event's time goes (separate processes, {event_us:.0f} us/event):")
         print(f"  sequential cross-process hops per event: 4 (X2, grant, uplink, relay) + 2 "
-              f"(poll, BSR) on the {100 * fraction:.0f} % of events that poll = {hops:.2f}")
+              f"(poll, BSR) on the {100 * fraction:.0f} % of events that wait for a BSR = "
+              f"{hops:.2f}")
         print(f"  one hop (half a measured round trip): {hop_us:.0f} us -> {floor_us:.0f} us "
               f"per event in hops = {100 * floor_us / event_us:.0f} % of the event; "
               f"the protocol's ceiling {1e6 / floor_us:,.0f} events/s")
         print(f"  the rest, {max(0.0, event_us - floor_us):.0f} us: the nodes' own work on "
               f"the chain and the {per_event - hops:.1f} other messages per event (of "
-              f"{per_event:.1f}: /clock, telemetry, frame metrics, polls of other UEs); in one "
-              "process an event costs "
+              f"{per_event:.1f} in the bag: /clock (no node process reads it), telemetry, "
+              "frame metrics, polls of other UEs); in one process an event costs "
               + (f"{1e6 / in_rate:.0f} us in all" if in_rate else "?"))
         if cpu is not None:
             nodes, wall = cpu
@@ -390,6 +492,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{1e6 * nodes.get('uav', 0):.0f}, each UE {1e6 * sum(ues) / len(ues):.0f} "
                   f"on average) over {1e6 * wall:.0f} us of wall time: "
                   f"{total / wall:.2f} of the {os.cpu_count()} cores busy")
+        if threads:
+            handled = node_messages(scenario, per_topic)
+            print("  per node and event: CPU us (main Python thread / Fast DDS receive threads "
+                  "/ its timer thread), context switches, messages taken + published, CPU per "
+                  "message handled:")
+            for name in sorted(threads, key=lambda k: (k.startswith("ue_"), k)):
+                th = threads[name]
+                taken, sent = handled.get(name, (0.0, 0.0))
+                total = th["python"] + th["dds"] + th["events"] + th["other"]
+                per_msg = f"{1e6 * total / (taken + sent):.0f} us" if taken + sent else "-"
+                print(f"    {name:<5} {1e6 * total:4.0f} us ({1e6 * th['python']:.0f} / "
+                      f"{1e6 * th['dds']:.0f} / {1e6 * th['events']:.0f}), "
+                      f"{th['switches']:.1f} switches, {taken:.2f} + {sent:.2f} messages, "
+                      f"{per_msg} per message")
         print(f"  3 000 events/s needs <= {1e6 / 3000 / hop_us:.1f} hops per event at this "
               f"hop latency, and <= {1e6 / 3000 * (os.cpu_count() or 1):.0f} us of node CPU "
               f"per event on {os.cpu_count()} idle cores")

@@ -67,7 +67,8 @@ def test_a_failing_step_raises_its_error_and_bad_graphs_are_refused() -> None:
 
 _TIMES = {"wall_time", "events_per_second", "seconds", "record_seconds", "convert_seconds",
           "run_time", "timings", "steps", "step_seconds", "workers", "out_dir", "command",
-          "report", "versions", "bag", "dataset", "model", "test", "source"}
+          "report", "versions", "bag", "dataset", "model", "test", "source",
+          "idle_estimate"}
 
 
 def _numbers(x: Any) -> Any:

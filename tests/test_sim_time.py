@@ -11,7 +11,13 @@ import pytest
 from unvail_ros import topics
 from unvail_ros.codec import encode_clock, raw_publish
 from unvail_ros.qos import CLOCK_QOS
-from unvail_ros.sim_time import ClockSetter, share_clock, sim_time_active, use_raw_clock
+from unvail_ros.sim_time import (
+    ClockSetter,
+    RecordClock,
+    share_clock,
+    sim_time_active,
+    use_raw_clock,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -162,12 +168,60 @@ def test_graph_nodes_keep_use_sim_time(ros_domain_id: int) -> None:
         ue = UeNode(node_name="ue_0", context=ctx,
                     parameter_overrides=_parameters(PAPER, ue_id=0))
         nodes = [bs, uav, ue]
-        # THEN every node has use_sim_time on and a simulated clock; UAV and UE subscribe
-        # /clock themselves (raw), the BS sets its own clock from what it publishes
+        # THEN every node has use_sim_time on and a simulated clock, and none subscribes
+        # /clock: the BS sets its own clock from what it publishes, the UAV and the UE from
+        # the records they handle (sim_time.RecordClock)
         assert all(n.get_parameter("use_sim_time").value for n in nodes)
         assert all(sim_time_active(n) for n in nodes)
-        assert [_clock_subscriptions(n) for n in nodes] == [0, 1, 1]
+        assert [_clock_subscriptions(n) for n in nodes] == [0, 0, 0]
         for n in nodes:
             n.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_record_clock_sets_the_time_of_each_record(context: object) -> None:
+    # GIVEN a simulated-time node whose clock follows the records it handles (UE, UAV)
+    from unvail_model.clock import ros_time_ns
+
+    node = _node(context, "ue")
+    clock = RecordClock(node, span=18000)
+    # THEN it does not subscribe /clock and keeps simulated time
+    assert clock.active and _clock_subscriptions(node) == 0 and sim_time_active(node)
+    # AND its clock shows each record's ROS time (run offsets included) at once
+    for run, t in ((0.0, 5.0), (3.0, 9412.123456789), (9.0, 5.000000001)):
+        clock(run, t)
+        assert node.get_clock().now().nanoseconds == ros_time_ns(int(run), t, 18000)
+    node.destroy_node()
+
+
+def test_record_clock_gives_way_to_the_bs_clock_in_one_process(context: object) -> None:
+    # GIVEN a UE with a record clock and the BS's clock setter driving it (in-process runner)
+    bs, ue = _node(context, "bs"), _node(context, "ue")
+    record = RecordClock(ue, span=18000)
+    setter = ClockSetter(bs)
+    setter.drive([ue])
+    # THEN the record clock stops, and the UE's clock is the BS's
+    assert not record.active and _clock_subscriptions(ue) == 0 and sim_time_active(ue)
+    setter(42)
+    record(1.0, 7.0)   # a record handled now changes nothing
+    assert ue.get_clock().now().nanoseconds == 42
+    for n in (bs, ue):
+        n.destroy_node()
+
+
+def test_record_clock_leaves_wall_clock_and_fallback_alone(context: object) -> None:
+    from unvail_ros import compat
+
+    # GIVEN a wall-clock node / THEN a record clock is inactive and sets nothing
+    wall = _node(context, "wall", sim=False)
+    assert not RecordClock(wall, span=18000).active
+    # GIVEN the raw_clock hook forced off / THEN rclpy's own /clock subscription stays
+    with compat.forced_fallback(["raw_clock"]):
+        node = _node(context, "ue")
+        record = RecordClock(node, span=18000)
+    assert not record.active and _clock_subscriptions(node) == 1 and sim_time_active(node)
+    record(0.0, 5.0)
+    assert node.get_clock().now().nanoseconds == 0
+    for n in (wall, node):
+        n.destroy_node()

@@ -7,7 +7,7 @@ import fcntl
 import socket
 from pathlib import Path
 
-from unvail.system.launch import clean_shm, domain_in_use, shm_files, shm_leftovers
+from unvail.system.dds import clean_shm, domain_in_use, shm_files, shm_leftovers
 
 
 def test_only_new_unused_files_are_removed(tmp_path: Path) -> None:

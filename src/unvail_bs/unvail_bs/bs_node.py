@@ -348,23 +348,29 @@ class BsNode(Node):
         self._send_clock(encode_clock(ns))
         self._dropped = 0.0
         period = self.telemetry_period
-        if event % self._epf == 0 or (period and event % period == 0):
+        na = self._next_arrival
+        if event % self._epf == 0:
             polled: list[int] | range = range(self.n)
+            awaited: list[int] | range = polled
             report_pose = 1.0 if period and event % period == 0 else 0.0
+        elif period and event % period == 0:
+            # Every UE is polled for its position, but only the BSRs of the UEs whose buffer
+            # can have changed are waited for: the others' equal what the BS knows (their
+            # BSRs still go out, to the bag, and are dropped here as answered).
+            polled, report_pose = range(self.n), 1.0
+            awaited = [i for i in polled if na[i] < t]
         else:
-            na = self._next_arrival
-            polled = [i for i in range(self.n) if na[i] < t]
+            awaited = polled = [i for i in range(self.n) if na[i] < t]
             report_pose = 0.0
-            if not polled:  # no buffer can have changed: the X2 information is current
-                self._waiting = 0
-                self._send_x2(self._pack_x2(run, frame, event, t, self.n, *self._queue,
-                                            *self._sectors, 0.0))
-                return
-        self._waiting = len(polled)
         pack, send, answered = self._pack_poll, self._send_poll, self._answered
-        for i in polled:
+        self._waiting = len(awaited)
+        for i in awaited:
             answered[i] = False
+        for i in polled:
             send[i](pack(run, frame, event, t, i, report_pose))
+        if not awaited:  # no buffer can have changed: the X2 information is current
+            self._send_x2(self._pack_x2(run, frame, event, t, self.n, *self._queue,
+                                        *self._sectors, 0.0))
 
     def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
         unpack, n = self._unpack_bsr, self.n

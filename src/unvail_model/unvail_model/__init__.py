@@ -25,4 +25,4 @@ __all__ = [
     "sector_distance", "ExpertPolicy", "Observation", "Policy", "UavModel", "UeMobility",
     "UeModel",
 ]
-__version__ = "0.1.0"
+from .version import __version__ as __version__

@@ -118,7 +118,7 @@ def summary_dict(*, engine: str, policy: str, scenario: ScenarioConfig,
                  exit_code: int = 0, extra: Mapping[str, Any] | None = None,
                  ) -> dict[str, Any]:
     """The content of ``summary.json`` (see the module docstring for the keys)."""
-    from . import __version__
+    from .version import __version__
 
     rows = [r.as_dict() if isinstance(r, RunStatus) else dict(r) for r in runs]
     events = sum(int(r["events"]) for r in rows)

@@ -16,9 +16,17 @@ follows ``/clock``, but read ``/clock`` raw (8 bytes of CDR) and set the overrid
 - ``ClockSetter``: the node that publishes ``/clock`` (the BS) sets its own clock to each time
   it publishes, instead of subscribing to itself; in one process the other nodes can share
   its clock (``ClockSetter.drive``: the in-process runner; no delivery per event at all).
+- ``RecordClock``: a node that takes part in the lockstep through records that carry their
+  ``run`` and ``time`` (a UE's polls and grants, the UAV's X2) sets its clock to the time of
+  each record it handles and does not subscribe ``/clock`` at all (the UE and UAV nodes):
+  a separate process then handles no ``/clock`` message per event. Its ``now()`` is the time
+  of the event it last took part in, which is ``/clock``'s whenever the node acts (the BS
+  publishes ``/clock`` before the event's first record); between two of its events it lags
+  ``/clock``. In one process ``ClockSetter.drive`` lets such nodes share the BS's clock.
 
-``now()`` of such a node is the last ``/clock`` time, exactly as with rclpy's ``TimeSource``;
-if ``use_sim_time`` is switched off and on again, rclpy's own subscription takes over.
+``now()`` of a node that follows ``/clock`` is the last ``/clock`` time, exactly as with
+rclpy's ``TimeSource``; if ``use_sim_time`` is switched off and on again, rclpy's own
+subscription takes over.
 
 The private rclpy internals this needs live in ``unvail_ros.compat`` (capability ``raw_clock``).
 Without them (another rclpy, or ``UNVAIL_COMPAT_FALLBACK``) every function here leaves rclpy's
@@ -27,14 +35,23 @@ times every clock shows are the same, the cost per event is higher.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from rclpy.clock import ROSClock
 from rclpy.node import Node
 
+from unvail_model.clock import ros_time_ns
+
 from . import compat, topics
 
-__all__ = ["use_raw_clock", "share_clock", "ClockSetter", "sim_time_active"]
+__all__ = ["use_raw_clock", "share_clock", "ClockSetter", "RecordClock", "sim_time_active"]
+
+#: The node attribute that holds its ``RecordClock`` (``ClockSetter.drive`` switches it off).
+_RECORD_CLOCK_ATTR = "_unvail_record_clock"
+
+
+def _record_clock(node: Node) -> RecordClock | None:
+    return getattr(node, _RECORD_CLOCK_ATTR, None)
 
 
 def sim_time_active(node: Node) -> bool:
@@ -80,17 +97,56 @@ class ClockSetter:
         self._driver = compat.ClockDriver(node) if self.active else None
 
     def drive(self, nodes: Sequence[Node]) -> None:
-        """Make ``nodes`` (same process and context, following ``/clock``) share this node's
-        ROS clock, set to each time published, and remove their ``/clock`` subscriptions:
-        ``now()`` of every node is what their subscriptions would have set, with no delivery
-        and one clock update per event. Nodes without simulated time are left alone (and, in
-        the fallback, every node: each keeps its own subscription)."""
+        """Make ``nodes`` (same process and context, following ``/clock`` or a
+        ``RecordClock``) share this node's ROS clock, set to each time published, and remove
+        their ``/clock`` subscriptions (a ``RecordClock`` stops): ``now()`` of every node is
+        what ``/clock`` would have set, with no delivery and one clock update per event. Nodes
+        without simulated time are left alone (and, in the fallback, every node: each keeps
+        its own subscription)."""
         if self._driver is None:
             return
         sim = _simulated(nodes)
-        if sim:
-            self._driver.drive(sim)
+        for n in nodes:
+            record = _record_clock(n)
+            if record is not None and record.active and n not in sim:
+                sim.append(n)
+        if sim and self._driver.drive(sim):
+            for n in sim:
+                record = _record_clock(n)
+                if record is not None:
+                    record.stop()
 
     def __call__(self, ns: int) -> None:
         if self._driver is not None:
             self._driver.set_ns(ns)
+
+
+class RecordClock:
+    """For a node whose events come as records with ``run`` and ``time`` (the UE's poll and
+    grant, the UAV's X2): ``clock(run, t)`` sets the node's ROS clock to that record's ROS
+    time (``unvail_model.clock.ros_time_ns``), and the node's ``/clock`` subscription is
+    removed (one message less per event and process). ``use_sim_time`` stays ``True``.
+    Does nothing if the node does not use simulated time, and in the fallback (the node keeps
+    rclpy's own ``TimeSource``, which follows ``/clock``). ``active``: the node's clock is set
+    from records; ``ClockSetter.drive`` (one process) turns it off in favour of the BS's."""
+
+    __slots__ = ("_set", "_span", "active")
+
+    def __init__(self, node: Node, span: int) -> None:
+        self._span = span
+        self._set: Callable[[int], None] | None = None
+        if sim_time_active(node) and compat.active("raw_clock"):
+            self._set = compat.ClockDriver(node).set_ns
+        self.active = self._set is not None
+        setattr(node, _RECORD_CLOCK_ATTR, self)
+
+    def stop(self) -> None:
+        """Stop setting the clock (the node's clock is now set by someone else)."""
+        self._set = None
+        self.active = False
+
+    def __call__(self, run: float, t: float) -> None:
+        """Set the clock to run ``run``'s simulated time ``t`` (as decoded: floats)."""
+        setter = self._set
+        if setter is not None:
+            setter(ros_time_ns(int(run), t, self._span))

@@ -29,7 +29,7 @@ from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
-from unvail_ros.sim_time import use_raw_clock
+from unvail_ros.sim_time import RecordClock
 from unvail_ros.telemetry import uav_battery, uav_pose
 
 __all__ = ["UavNode", "main"]
@@ -95,7 +95,8 @@ class UavNode(Node):
         for i in range(n):
             self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
                                      PROTOCOL_QOS, raw=True)
-        use_raw_clock(self)
+        # The clock follows the X2's times: no /clock message per event.
+        self._set_time = RecordClock(self, self._span)
         self._alive = start_alive(self, topics.UAV_ALIVE)   # for the BS (faults)
         # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out
         from .human_hook import HumanHook
@@ -115,6 +116,7 @@ class UavNode(Node):
     def on_x2(self, data: bytes) -> None:
         v = self._unpack_x2(data)
         run_f, frame_f, event_f, t = v[0], v[1], v[2], v[3]
+        self._set_time(run_f, t)
         if event_f == 0 or run_f != self.run:
             self._start_run(int(run_f), tuple(map(int, v[self._sectors])))
         uav = self.uav

@@ -28,7 +28,7 @@ from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
-from unvail_ros.sim_time import use_raw_clock
+from unvail_ros.sim_time import RecordClock
 from unvail_ros.telemetry import ue_pose
 
 __all__ = ["UeNode", "main"]
@@ -64,6 +64,11 @@ class UeNode(Node):
         self._sector_override = sector
         self.model: UeModel | None = None
         self.mobility: UeMobility | None = None
+        # Events of the grants that took a packet since the last poll. At a telemetry event
+        # the BS does not wait for the BSR of a UE whose buffer cannot have changed, so in
+        # principle that event's grant could overtake its poll; the BSR then still reports
+        # the queue as it was at the poll (no arrivals happen between: the UE was not due).
+        self._pops: list[float] = []
         self.run = -1
         i = self.ue_id
         self._events_per_frame = self.scenario.events_per_frame
@@ -88,7 +93,8 @@ class UeNode(Node):
         self.create_subscription(fma, topics.poll_topic(i), self.on_poll, PROTOCOL_QOS, raw=True)
         self.create_subscription(fma, topics.grant_topic(i), self.on_grant, PROTOCOL_QOS,
                                  raw=True)
-        use_raw_clock(self)
+        # The clock follows the polls' and grants' times: no /clock message per event.
+        self._set_time = RecordClock(self, self._span)
         self._alive = start_alive(self, topics.ue_alive_topic(i))   # for the BS (faults)
 
     @property
@@ -100,6 +106,7 @@ class UeNode(Node):
     def _start_run(self, run: int) -> None:
         s, i = self.scenario, self.ue_id
         self.run = run
+        self._pops.clear()
         self.model = UeModel(ue_id=i, arrival_rate=self.arrival_rate, sector=self.sector,
                              queue_limit=s.queue_limit, packets_per_frame=s.packets_per_frame,
                              service_rate=s.service_rate,
@@ -112,6 +119,7 @@ class UeNode(Node):
     # and event are whole numbers; ``==`` and ``%`` treat 3.0 as 3) and bound C calls.
     def on_poll(self, data: bytes) -> None:
         run_f, frame_f, event_f, t, report_pose = self._unpack_poll(data)
+        self._set_time(run_f, t)
         if event_f == 0 or run_f != self.run:
             self._start_run(int(run_f))
         model = self.model
@@ -119,7 +127,12 @@ class UeNode(Node):
         if event_f % self._events_per_frame == 0:
             model.start_frame(int(frame_f), 0.0 if frame_f == 0 else t)
         drops = model.advance_to(t)
-        self._send_bsr(self._pack_bsr(run_f, frame_f, event_f, t, self.ue_id, len(model.queue),
+        queue_length = len(model.queue)
+        pops = self._pops
+        if pops:   # grants before this poll: of earlier events, or (late poll) of this or later
+            pops[:] = [e for e in pops if e >= event_f]
+            queue_length += len(pops)
+        self._send_bsr(self._pack_bsr(run_f, frame_f, event_f, t, self.ue_id, queue_length,
                                       drops, model.generated, model.sector, model.next_arrival))
         if report_pose:
             assert self.mobility is not None
@@ -128,6 +141,7 @@ class UeNode(Node):
 
     def on_grant(self, data: bytes) -> None:
         run_f, frame_f, event_f, t = self._unpack_grant(data)
+        self._set_time(run_f, t)
         if self.model is None:
             # A grant before any poll: history a restarted UE gets from the UAV's
             # transient-local writer (the BS re-runs the run from its first event; see
@@ -137,6 +151,7 @@ class UeNode(Node):
         if demand is None:
             self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 0.0, 0.0))
         else:
+            self._pops.append(event_f)
             self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 1.0,
                                                 demand))
 

@@ -27,7 +27,9 @@ from unvail_policy.dagger import DaggerConfig
 
 from ..experiments.pipeline import (
     DEMO,
+    INTERVAL_METRICS,
     PipelineConfig,
+    paired_intervals,
     prepare_out_dir,
     relative_to_cwd,
     run_pipeline,
@@ -127,6 +129,16 @@ def print_headline(result: Any) -> None:
              "energy exp", "energy bc", "session e/bc", "agreement", "accuracy"), rows,
             title=f"learner '{features}' vs expert, closed loop, mean per frame (paper: "
                   "longest session 160/158; accuracy on changed rates 79.44 %)"))
+        rows = []
+        for s in ev.scenarios:
+            iv = paired_intervals(s)
+            rows.append([s.label, iv["runs"], *[
+                f"{rel(iv[m]['relative'])} [{rel(iv[m]['relative_low'])}, "
+                f"{rel(iv[m]['relative_high'])}]" for m in INTERVAL_METRICS]])
+        print()
+        print(format_table(("scenario", "runs", *INTERVAL_METRICS), rows,
+                           title=f"learner '{features}' minus expert per frame, relative, with "
+                                 "95 % t-intervals over paired runs"))
     g = getattr(result, "graph_check", None) or {}
     if g:
         print()

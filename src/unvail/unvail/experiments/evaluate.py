@@ -65,8 +65,6 @@ __all__ = [
     "assemble_evaluation",
     "scenario_labels",
     "offline_accuracy",
-    "merge_closed_loops",
-    "write_closed_loop",
 ]
 
 #: Per-frame metrics compared between the policies (``FrameMetrics`` fields).
@@ -511,49 +509,6 @@ def offline_accuracy(model_dir: Path, scenario: ScenarioConfig, first_run: int
 
     return _offline_accuracy(load_checkpoint(model_dir, scenario=scenario), scenario,
                              first_run)
-
-
-def merge_closed_loops(parts: Sequence[ClosedLoop]) -> ClosedLoop:
-    """One policy's closed loop from loops over consecutive stretches of runs, in run order.
-
-    Every run draws from its own streams and the policy is reset per run, so the frames, runs
-    and agreement counts equal one loop over all the runs; ``wall_time`` is the parts' sum.
-    """
-    if not parts:
-        raise EvaluationError("no closed loop to merge")
-    if len({p.policy for p in parts}) != 1:
-        raise EvaluationError("closed loops of different policies cannot be merged: "
-                              + ", ".join(sorted({p.policy for p in parts})))
-    parts = sorted(parts, key=lambda p: min((f.run for f in p.frames), default=0))
-    agreement: dict[tuple[int, int], list[int]] | None = None
-    if any(p.agreement is not None for p in parts):
-        agreement = {}
-        for p in parts:
-            agreement.update(p.agreement or {})
-    wall = sum(p.wall_time for p in parts)
-    events = sum(p.events for p in parts)
-    run_time = sum(p.events / p.events_per_second for p in parts if p.events_per_second)
-    return ClosedLoop(policy=parts[0].policy, frames=[f for p in parts for f in p.frames],
-                      runs=[r for p in parts for r in p.runs], events=events, wall_time=wall,
-                      events_per_second=events / run_time if run_time else 0.0,
-                      completed=all(p.completed for p in parts), agreement=agreement)
-
-
-def write_closed_loop(loop: ClosedLoop, scenario: ScenarioConfig, engine: str,
-                      out_dir: Path) -> None:
-    """``frames.csv`` and ``summary.json`` of ``loop`` in ``out_dir`` (what ``closed_loop``
-    writes as it streams)."""
-    from unvail_model.output import frames_csv_text
-    from unvail_model.summary import summary_dict
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "frames.csv", frames_csv_text(loop.frames))
-    run_time = loop.events / loop.events_per_second if loop.events_per_second else 0.0
-    write_json_atomic(out / "summary.json", summary_dict(
-        engine=engine, policy=loop.policy, scenario=scenario, runs=loop.runs,
-        frames=loop.frames, wall_time=loop.wall_time, run_time=run_time,
-        completed=loop.completed, interrupted=False))
 
 
 # -- files ------------------------------------------------------------------------------------

@@ -2,12 +2,13 @@
 closed-loop evaluation -> report. ``unvail demo`` and ``unvail reproduce`` are this function
 with two embedded configurations (``DEMO``, ``REPRODUCE``).
 
-It runs as a graph of steps (``plan_steps``, run by ``unvail.experiments.steps.run_steps`` on
-a pool of worker processes): the training and test recordings; one training per feature set
-once both exist; the expert's closed loops (which need no training) in stretches of
-``eval_chunk_runs`` runs; each learner's stretches and offline accuracy once it is trained;
-then its evaluation (the stretches merged) and figures. A step's value depends only on its
-arguments, so any number of workers gives the same numbers.
+It runs as a graph of steps (``pipeline_steps.plan_steps``, run by
+``unvail.experiments.steps.run_steps`` on a pool of worker processes): the training and test
+recordings; one training per feature set once both exist; the expert's closed loops (which
+need no training) in stretches of ``eval_chunk_runs`` runs; each learner's stretches and
+offline accuracy once it is trained; then its evaluation (the stretches merged) and figures.
+A step's value depends only on its arguments, so any number of workers gives the same
+numbers.
 
 Output folder layout (``out``)::
 
@@ -28,7 +29,6 @@ all learners (same seeds, same result).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import os
 import platform
@@ -47,15 +47,13 @@ from unvail_model.output import write_json_atomic
 from ..report.tables import rel
 from .evaluate import (
     DEFAULT_FIRST_RUN,
-    ClosedLoop,
     Evaluation,
     load_scenarios,
-    offline_accuracy,
     scenario_files,
-    write_evaluation,
 )
+from .pipeline_steps import graph_check, graph_check_runs, plan_steps
 from .runner import ENGINES
-from .steps import Ref, Step, available_cpus, run_steps, simulate
+from .steps import Step, available_cpus, run_steps, simulate
 
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
            "DAGGER_DEFAULTS", "OUTPUTS", "prepare_out_dir", "run_pipeline", "headline",
@@ -324,7 +322,7 @@ def _header(result: PipelineResult, config_file: Path) -> str:
              f"Scenario `{config_file}`; expert recorded in the **{cfg.record_engine}** "
              f"engine, closed loop in the **{cfg.eval_engine}** engine"
              + (f" (and, for the headline, the first {cfg.graph_runs} run(s) in the ROS "
-                "graph, checked equal)" if _graph_check_runs(cfg) else "")
+                "graph, checked equal)" if graph_check_runs(cfg) else "")
              + ". Pipeline: expert bags (rosbag2/MCAP) → data set (`.npz`) → training → "
              "closed-loop evaluation → this report.", ""]
     rows = []
@@ -424,208 +422,6 @@ def paired_intervals(s: Any, confidence: float = 0.95) -> dict[str, Any]:
     return out
 
 
-def _graph_check_runs(cfg: PipelineConfig) -> int:
-    """Runs of the headline closed loop also run in the graph (0: none, or all are)."""
-    return min(cfg.graph_runs, cfg.eval_runs) if cfg.eval_engine != "graph" else 0
-
-
-# -- the steps (module-level functions: worker processes receive them by reference) ---------
-def _record_step(config_file: Path, data: Path, name: str, first: int, count: int,
-                 cfg: PipelineConfig, progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:
-    from unvail_model.config import scenario_from_file
-
-    from .record import record_set
-
-    entry, parameters, interrupted = record_set(
-        scenario_from_file(config_file), data, name, first, count, engine=cfg.record_engine,
-        frames=cfg.frames, seed=cfg.scenario_seed, telemetry_period=cfg.telemetry_period,
-        force=True, progress=progress)
-    if interrupted:
-        raise KeyboardInterrupt
-    return entry, parameters
-
-
-def _train_step(cfg: PipelineConfig, features: str, out: Path, config_file: Path,
-                progress: bool) -> dict[str, Any]:
-    from unvail_model.config import scenario_from_file
-    from unvail_policy.dagger import dagger_from_files
-    from unvail_policy.train import train_from_files
-
-    from .collector import BagCollector
-    from .steps import step_log
-
-    data = out / "data"
-    dagger = cfg.dagger(features)
-    common: dict[str, Any] = {
-        "features": features, "out_dir": out / f"model_{features}", "epochs": cfg.epochs,
-        "batch_size": cfg.batch_size, "seed": cfg.seed, "progress": progress}
-    train_files = ([data / "train.npz"], [data / "test.npz"])
-    if dagger is None:
-        tr = train_from_files(*train_files, **common)
-    else:
-        sc = scenario_from_file(config_file)
-        if cfg.scenario_seed is not None:
-            sc = sc.replace(seed=cfg.scenario_seed)
-        tr = dagger_from_files(
-            *train_files, **common, config=dagger, scenario=sc, log=step_log,
-            before=cfg.eval_first_run, where=f"scenario {config_file}",
-            make_collector=functools.partial(BagCollector.from_plan,
-                                             out_dir=data / f"dagger_{features}"))
-    training: dict[str, Any] = {**tr.metrics_dict(), "seconds": tr.seconds, "steps": tr.steps}
-    if dagger is not None:
-        training["dagger"] = tr.model.provenance.get("dagger")
-    for name in training:
-        if isinstance(training[name], dict):
-            training[name].pop("confusion", None)
-    return training
-
-
-def _closed_loop_step(scenario: Any, model_dir: Path | None, engine: str, first_run: int,
-                      out_dir: Path | None, progress: bool) -> ClosedLoop:
-    """The expert (``model_dir`` None) or the checkpoint's learner (with its agreement) on
-    ``scenario``'s runs from ``first_run``."""
-    from unvail_model.policy import ExpertPolicy
-
-    from .evaluate import closed_loop
-
-    if model_dir is None:
-        return closed_loop(scenario, ExpertPolicy(), engine=engine, first_run=first_run,
-                           out_dir=out_dir, progress=progress)
-    from unvail_policy import BcPolicy, load_checkpoint
-
-    model = load_checkpoint(model_dir, scenario=scenario)
-    return closed_loop(scenario, BcPolicy(model, source=f"checkpoint {model_dir}"),
-                       engine=engine, first_run=first_run, out_dir=out_dir, progress=progress,
-                       track_agreement=True)
-
-
-def _evaluation_step(cfg: PipelineConfig, model_dir: Path, eval_dir: Path,
-                     scenarios: list[Any], labels: list[str],
-                     experts: list[list[ClosedLoop]], learners: list[list[ClosedLoop]],
-                     accuracies: list[dict[str, Any]]) -> Evaluation:
-    """Merge the closed-loop steps of one learner into its ``Evaluation``; write it."""
-    from unvail_policy import load_checkpoint
-
-    from .evaluate import (
-        ScenarioEvaluation,
-        assemble_evaluation,
-        merge_closed_loops,
-        write_closed_loop,
-    )
-
-    model = load_checkpoint(model_dir, scenario=scenarios[0])
-    for sc in scenarios[1:]:
-        model.check_fits(sc, source=f"checkpoint {model_dir}")
-    results = []
-    for sc, label, e_parts, l_parts, acc in zip(scenarios, labels, experts, learners,
-                                                accuracies, strict=True):
-        expert, learner = merge_closed_loops(e_parts), merge_closed_loops(l_parts)
-        for who, loop in (("expert", expert), ("learner", learner)):
-            write_closed_loop(loop, sc, cfg.eval_engine, eval_dir / "runs" / label / who)
-        results.append(ScenarioEvaluation(label=label, scenario=sc, expert=expert,
-                                          learner=learner, accuracy=acc))
-    wall = sum(c.wall_time for r in results for c in (r.learner,))
-    evaluation = assemble_evaluation(model_dir, model.features.name, results,
-                                     engine=cfg.eval_engine, first_run=cfg.eval_first_run,
-                                     learner_name=results[0].learner.policy, wall_time=wall)
-    evaluation.settings["command"] = f"unvail {cfg.name}"
-    write_evaluation(evaluation, eval_dir)
-    return evaluation
-
-
-def _graph_check(graph: ClosedLoop, direct: ClosedLoop, scenario: str) -> dict[str, Any]:
-    """Whether the graph's frames equal the direct engine's for the graph's runs."""
-    runs = sorted({f.run for f in graph.frames})
-    mine = [f for f in direct.frames if f.run in set(runs)]
-    return {"scenario": scenario, "runs": runs, "events": graph.events,
-            "events_per_second": graph.events_per_second, "wall_time": graph.wall_time,
-            "identical": graph.frames == mine and graph.completed,
-            "agreement": graph.agreement_rate}
-
-
-def _chunks(first: int, count: int, size: int) -> list[tuple[int, int]]:
-    return [(a, min(size, first + count - a)) for a in range(first, first + count, size)]
-
-
-#: Estimated seconds per event on one core (orders ready steps only).
-_COST = {"record_graph": 1 / 2750, "record_direct": 1 / 14000, "loop_graph": 1 / 4500,
-         "expert_direct": 1 / 500000, "learner_direct": 1 / 50000}
-
-
-def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: list[Any], *,
-               progress: bool) -> list[Step]:
-    """The pipeline's steps (``unvail.experiments.steps``). Which steps exist and how the
-    closed loops are split into stretches of ``eval_chunk_runs`` runs depend on ``cfg``
-    only, never on the number of workers, so every worker count gives the same values."""
-    from .evaluate import scenario_labels
-
-    data = out / "data"
-    epf = scenarios[0].events_per_frame
-    rec_cost = _COST[f"record_{cfg.record_engine}"] * cfg.frames * epf
-    steps = [Step("record_train", _record_step, (config_file, data, "train", 0,
-                                                 cfg.train_runs, cfg, progress),
-                  cost=rec_cost * cfg.train_runs),
-             Step("record_test", _record_step, (config_file, data, "test", cfg.train_runs,
-                                                cfg.test_runs, cfg, progress),
-                  cost=rec_cost * cfg.test_runs)]
-    samples = cfg.train_runs * cfg.frames * epf
-    for f in cfg.features:
-        d = cfg.dagger(f)
-        epochs = cfg.epochs + (d.rounds * d.epochs * 1.5 if d else 0)
-        cost = samples * epochs * (18e-6 if f == "full" else 9e-6)
-        steps.append(Step(f"train_{f}", _train_step, (cfg, f, out, config_file, progress),
-                          after=("record_train", "record_test"), cost=cost))
-    labels = scenario_labels(scenarios)
-    loop_events = cfg.eval_frames * epf
-    chunks = _chunks(cfg.eval_first_run, cfg.eval_runs, cfg.eval_chunk_runs)
-    engine = cfg.eval_engine
-    expert_cost = _COST["loop_graph" if engine == "graph" else "expert_direct"] * loop_events
-    learner_cost = _COST["loop_graph" if engine == "graph" else "learner_direct"] * loop_events
-    for sc, label in zip(scenarios, labels, strict=True):
-        for a, n in chunks:
-            steps.append(Step(f"expert_{label}_{a}", _closed_loop_step,
-                              (sc.replace(runs=n), None, engine, a, None, progress),
-                              cost=expert_cost * n))
-    for f in cfg.features:
-        model_dir = out / f"model_{f}"
-        for sc, label in zip(scenarios, labels, strict=True):
-            for a, n in chunks:
-                steps.append(Step(f"{f}_{label}_{a}", _closed_loop_step,
-                                  (sc.replace(runs=n), model_dir, engine, a, None, progress),
-                                  after=(f"train_{f}",), cost=learner_cost * n))
-            steps.append(Step(f"accuracy_{f}_{label}", offline_accuracy,
-                              (model_dir, sc, cfg.eval_first_run), after=(f"train_{f}",),
-                              cost=3e-6 * cfg.eval_runs * loop_events))
-        steps.append(Step(
-            f"evaluate_{f}", _evaluation_step,
-            (cfg, model_dir, out / f"eval_{f}", scenarios, labels,
-             [[Ref(f"expert_{lb}_{a}") for a, _ in chunks] for lb in labels],
-             [[Ref(f"{f}_{lb}_{a}") for a, _ in chunks] for lb in labels],
-             [Ref(f"accuracy_{f}_{lb}") for lb in labels]), cost=3.0))
-        steps.append(Step(f"report_{f}", _report_step, (out / f"eval_{f}",),
-                          after=(f"evaluate_{f}",), cost=5.0))
-    k = _graph_check_runs(cfg)
-    if k:
-        sc = scenarios[0].replace(runs=k)
-        g_cost = _COST["loop_graph"] * loop_events * k
-        steps.append(Step(f"graph_expert_{labels[0]}", _closed_loop_step,
-                          (sc, None, "graph", cfg.eval_first_run,
-                           out / "graph_check" / labels[0] / "expert", progress),
-                          cost=g_cost))
-        f = cfg.features[0]
-        steps.append(Step(f"graph_{f}_{labels[0]}", _closed_loop_step,
-                          (sc, out / f"model_{f}", "graph", cfg.eval_first_run,
-                           out / "graph_check" / labels[0] / "learner", progress),
-                          after=(f"train_{f}",), cost=g_cost))
-    return steps
-
-
-def _report_step(eval_dir: Path) -> Path:
-    from ..report.report import write_report
-
-    return write_report(eval_dir)
-
-
 def _phase(name: str) -> str:
     """The phase of a step in the timings table."""
     if name.startswith(("record_", "train_", "report_")):
@@ -664,8 +460,8 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
     log(f"{len(steps)} steps on {nworkers} worker(s): recording {ev['record']:,} expert events "
         f"({cfg.record_engine} engine), {len(cfg.features)} training(s), closed loops of "
         f"{ev['evaluate']:,} events ({cfg.eval_engine} engine"
-        + (f"; the headline's first {_graph_check_runs(cfg)} run(s) also in the graph"
-           if _graph_check_runs(cfg) else "") + ")")
+        + (f"; the headline's first {graph_check_runs(cfg)} run(s) also in the graph"
+           if graph_check_runs(cfg) else "") + ")")
     record = record_report(engine=cfg.record_engine, config=config_file)
     result.record = record
     t0 = time.perf_counter()
@@ -701,13 +497,13 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
     result.idle_estimate = {str(w): simulate(steps, cpu_s, w) for w in sorted({1, nworkers})}
     result.training = {f: result.training[f] for f in cfg.features}
     result.evaluations = {f: result.evaluations[f] for f in cfg.features}
-    k = _graph_check_runs(cfg)
+    k = graph_check_runs(cfg)
     if k:
         label = result.evaluations[cfg.features[0]].scenarios[0].label
         first = result.evaluations[cfg.features[0]].scenarios[0]
         result.graph_check = {
-            "expert": _graph_check(values[f"graph_expert_{label}"].value, first.expert, label),
-            "learner": _graph_check(values[f"graph_{cfg.features[0]}_{label}"].value,
+            "expert": graph_check(values[f"graph_expert_{label}"].value, first.expert, label),
+            "learner": graph_check(values[f"graph_{cfg.features[0]}_{label}"].value,
                                     first.learner, label)}
         for who, c in result.graph_check.items():
             if not c["identical"]:

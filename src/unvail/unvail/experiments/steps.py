@@ -36,7 +36,7 @@ import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
-from typing import Any
+from typing import Any, cast
 
 from unvail_model.errors import UnvailError
 
@@ -79,7 +79,12 @@ class Step:
     def needs(self) -> set[str]:
         """The names of the steps this one waits for."""
         refs: set[str] = set()
-        _walk((self.args, self.kwargs), lambda r: refs.add(r.name) or r)
+
+        def collect(ref: Ref) -> Ref:
+            refs.add(ref.name)
+            return ref
+
+        _walk((self.args, self.kwargs), collect)
         return refs | set(self.after)
 
 
@@ -312,10 +317,11 @@ def run_steps(steps: Sequence[Step], *, workers: int = 1,
                     on_start(s, w)
             if not running:
                 raise StepError("no step can start: " + ", ".join(sorted(pending)))
-            for conn in wait([pool.conns[w] for w in running]):
-                w = pool.conns.index(conn)  # type: ignore[arg-type]
+            # wait() returns some of the objects it was given: here Connections.
+            for conn in cast("list[Connection]", wait([pool.conns[w] for w in running])):
+                w = pool.conns.index(conn)
                 try:
-                    name, ok, value, err, start, end, cpu = conn.recv()  # type: ignore[union-attr]
+                    name, ok, value, err, start, end, cpu = conn.recv()
                 except (EOFError, OSError):
                     pool.procs[w].join(timeout=5)
                     raise StepError(f"the worker running step {running[w]} died (exit code "

@@ -46,7 +46,6 @@ import csv
 import ctypes
 import io
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -60,6 +59,8 @@ from unvail_model.config import ScenarioConfig, scenario_from_file
 from unvail_model.errors import UnvailError
 
 from .colcon import cached_install, executable, find_sourced, install_env
+from .dds import clean_shm, free_domain_id, shm_files
+from .errors import LaunchError
 
 __all__ = [
     "LaunchError",
@@ -67,12 +68,6 @@ __all__ = [
     "LaunchResult",
     "NodeProcess",
     "launch",
-    "free_domain_id",
-    "domain_in_use",
-    "shm_files",
-    "clean_shm",
-    "shm_leftovers",
-    "shm_files_of",
     "node_commands",
 ]
 
@@ -86,16 +81,6 @@ EXIT_NOT_READY = 3
 QUICK_DEATH_S = 5.0
 RESPAWN_LIMIT = 3
 _LOG_TAIL_LINES = 25
-#: Fast DDS: ports of domain d are 7400 + 250 d + offset, offset < 250 (RTPS well-known ports).
-_PORT_BASE, _DOMAIN_GAIN = 7400, 250
-#: Domains a free one is drawn from (ROS 2 advises 0..101; 0 is everyone's default).
-_FREE_DOMAINS = range(1, 102)
-_SHM_DIR = Path("/dev/shm")
-
-
-class LaunchError(UnvailError):
-    """The separate-process graph cannot be started (bad option, no executables, no free
-    domain)."""
 
 
 @dataclass
@@ -140,132 +125,6 @@ class LaunchResult:
 
 
 # -- isolation ------------------------------------------------------------------------------------
-
-def _bound_udp_ports() -> set[int]:
-    ports: set[int] = set()
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        with contextlib.suppress(OSError):
-            for line in Path(table).read_text().splitlines()[1:]:
-                local = line.split()[1]
-                ports.add(int(local.rsplit(":", 1)[1], 16))
-    return ports
-
-
-def domain_in_use(domain_id: int, ports: set[int] | None = None) -> bool:
-    """Whether a DDS participant on this host has a UDP port of ``domain_id`` open."""
-    first = _PORT_BASE + _DOMAIN_GAIN * domain_id
-    bound = _bound_udp_ports() if ports is None else ports
-    return any(first <= p < first + _DOMAIN_GAIN for p in bound)
-
-
-def free_domain_id(rng: random.Random | None = None) -> int:
-    """A domain id in 1..101 that no process on this host uses (scanned from a random start,
-    so two launches at once rarely pick the same)."""
-    ports = _bound_udp_ports()
-    ids = list(_FREE_DOMAINS)
-    start = (rng or random.Random()).randrange(len(ids))
-    for domain_id in ids[start:] + ids[:start]:
-        if not domain_in_use(domain_id, ports):
-            return domain_id
-    raise LaunchError(f"every ROS domain id in {ids[0]}..{ids[-1]} is in use on this host; "
-                      "give one with --domain-id")
-
-
-# -- Fast DDS shared memory -----------------------------------------------------------------------
-
-def shm_files(directory: Path = _SHM_DIR) -> set[str]:
-    """Names of the Fast DDS shared-memory files in ``directory``."""
-    try:
-        return {n for n in os.listdir(directory) if "fastrtps_" in n}
-    except OSError:
-        return set()
-
-
-def _locked(path: Path) -> bool:
-    import fcntl
-
-    try:
-        with open(path, "ab") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                return True
-            fcntl.flock(f, fcntl.LOCK_UN)
-            return False
-    except OSError:
-        return True  # cannot tell: keep it
-
-
-def _mapped(directory: Path, pids: Sequence[int] | None = None) -> set[str]:
-    """Names of files in ``directory`` that a live process (of ``pids``, default any) has
-    mapped (``/proc/<pid>/maps``)."""
-    prefix = f"{directory}/"
-    out: set[str] = set()
-    files = (Path("/proc").glob("[0-9]*/maps") if pids is None
-             else [Path(f"/proc/{pid}/maps") for pid in pids])
-    for maps in files:
-        try:
-            text = maps.read_text(errors="replace")
-        except OSError:  # gone, or not ours
-            continue
-        for line in text.splitlines():
-            i = line.find(prefix)
-            if i >= 0:
-                out.add(line[i + len(prefix):].split(" ")[0])
-    return out
-
-
-def shm_files_of(pids: Sequence[int], directory: Path = _SHM_DIR) -> set[str]:
-    """The Fast DDS shared-memory files the processes ``pids`` use now (mapped, and the lock
-    files beside them)."""
-    mapped = {n for n in _mapped(directory, pids) if "fastrtps_" in n}
-    return mapped | {f"{n}{s}" for n in mapped for s in ("_el", "_sl")
-                     if (directory / f"{n}{s}").exists()}
-
-
-def shm_leftovers(before: set[str], directory: Path = _SHM_DIR,
-                  among: set[str] | None = None) -> list[str]:
-    """Fast DDS shared-memory files created since ``before`` (a ``shm_files`` listing) that
-    no live process uses: not mapped by any process, and (a lock file) not locked.
-
-    Fast DDS keeps a segment ``fastrtps_<id>`` and a port ``fastrtps_port<N>`` (with its
-    ``sem.fastrtps_port<N>_mutex``) mapped while a participant uses them, and a lock file
-    ``<name>_el``/``_sl`` locked. A participant killed with SIGKILL leaves all of them; one
-    that exits cleanly still leaves some port files (Fast DDS 2.14 removes only their lock
-    file), which ``fastdds shm clean`` does not see because it looks at lock files only.
-    ``among``: consider only these names (e.g. ``shm_files_of`` the nodes of one launch).
-    """
-    new = shm_files(directory) - before
-    if among is not None:
-        new &= among
-    if not new:
-        return []
-    mapped = _mapped(directory)
-    out = []
-    for name in sorted(new):
-        if name in mapped:
-            continue
-        if name.endswith(("_el", "_sl")):
-            if name[:-3] in mapped or _locked(directory / name):
-                continue
-        elif any((directory / f"{name}{s}").exists() and _locked(directory / f"{name}{s}")
-                 for s in ("_el", "_sl")):
-            continue
-        out.append(name)
-    return out
-
-
-def clean_shm(before: set[str], directory: Path = _SHM_DIR) -> int:
-    """Remove ``shm_leftovers(before)``; returns how many files were removed."""
-    removed = 0
-    for name in shm_leftovers(before, directory):
-        with contextlib.suppress(FileNotFoundError):
-            (directory / name).unlink()
-            removed += 1
-    return removed
-
-
-# -- the nodes ------------------------------------------------------------------------------------
 
 def _ros_value(value: object) -> str:
     if isinstance(value, bool):
