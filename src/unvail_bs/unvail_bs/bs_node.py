@@ -2,8 +2,9 @@
 
 Per event it publishes ``/clock``, polls the UEs whose buffer can have changed by itself
 (``/ue_<i>/poll``: a frame's first event, a passed ``next_arrival``, every ``telemetry_period``
-events) and collects their ``/ue_<i>/bsr``, forwards every buffer's length with the UE sectors
-as X2 scheduling information (``/x2/scheduling``) to the UAV, receives the relayed packet
+events) and collects their ``/ue_<i>/bsr`` (waiting only for those whose buffer can have
+changed), forwards every buffer's length with the UE sectors as X2 scheduling information
+(``/x2/scheduling``) to the UAV, receives the relayed packet
 (``/uav/relay``), accounts the frame metrics (``/bs/frame_metrics``) and advances time. Between
 polls it keeps each buffer's length from the last report minus the packets relayed since. It
 runs ``runs`` runs of ``frames`` frames, starting once every protocol topic is matched.

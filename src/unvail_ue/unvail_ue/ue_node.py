@@ -141,12 +141,12 @@ class UeNode(Node):
 
     def on_grant(self, data: bytes) -> None:
         run_f, frame_f, event_f, t = self._unpack_grant(data)
-        self._set_time(run_f, t)
         if self.model is None:
             # A grant before any poll: history a restarted UE gets from the UAV's
             # transient-local writer (the BS re-runs the run from its first event; see
             # docs/faults.md). Nothing to serve.
             return
+        self._set_time(run_f, t)
         demand = self.model.serve()
         if demand is None:
             self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 0.0, 0.0))
