@@ -82,6 +82,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
                    help="with --eval-engine direct: also run the headline closed loop (the "
                         "configured scenario, expert and first learner) in the ROS graph on "
                         f"its first N runs, checked equal (default {base.graph_runs})")
+    p.add_argument("--accuracy-runs", type=int, default=None,
+                   help="offline accuracy (the learner on the expert's states) on the first N "
+                        f"closed-loop runs (default {base.accuracy_runs or 'all'}; 0: all)")
     p.add_argument("--eval-chunk-runs", type=int, default=None,
                    help="closed-loop runs per step (the results do not depend on it; default "
                         f"{base.eval_chunk_runs})")
@@ -176,7 +179,8 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
                        dagger_augment=args.dagger_augment,
                        dagger_features=(tuple(args.dagger_features) if args.dagger_features
                                         else None),
-                       graph_runs=args.graph_runs, eval_chunk_runs=args.eval_chunk_runs)
+                       graph_runs=args.graph_runs, eval_chunk_runs=args.eval_chunk_runs,
+                       accuracy_runs=args.accuracy_runs)
     config = args.config or default_config()
     out = prepare_out_dir(args.out, default_root=Path("runs") / base.name, force=args.force)
     print(f"unvail {base.name}: {cfg.describe()}")

@@ -97,6 +97,7 @@ class PipelineConfig:
     dagger_features: tuple[str, ...] = ("full",)   # the learners DAgger improves
     eval_chunk_runs: int = 5          # closed-loop runs per step (a fixed split, see plan_steps)
     graph_runs: int = 0               # the headline's first runs also in the graph (direct eval)
+    accuracy_runs: int = 0            # offline accuracy on the first N eval runs (0: all)
     note: str = ""
 
     def __post_init__(self) -> None:
@@ -106,7 +107,8 @@ class PipelineConfig:
             if not isinstance(v, int) or v < 1:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
                                     "integer >= 1")
-        for name in ("dagger_rounds", "dagger_frames", "dagger_augment", "graph_runs"):
+        for name in ("dagger_rounds", "dagger_frames", "dagger_augment", "graph_runs",
+                     "accuracy_runs"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
@@ -202,11 +204,13 @@ DEMO = PipelineConfig(
 #: 20 runs the drops' interval is about +-0.1 %, the mean EDT's +-5 to 15 %: one early drop
 #: moves a run's mean EDT by tens of per cent), and the headline (paper scenario, ``full``
 #: learner and expert) on its first 5 runs in the ROS graph too, the learner inside the UAV
-#: node, checked frame for frame against the direct engine. DAgger for the ``full`` learner.
+#: node, checked frame for frame against the direct engine. The offline accuracy (the learner
+#: on the expert's states) on the first 5 of those runs, 250 000 states per scenario (on all
+#: 30 it cost ~36 CPU seconds per scenario for ``full``). DAgger for the ``full`` learner.
 REPRODUCE = PipelineConfig(
     name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=30,
     eval_frames=50, features=("full", "paper"), record_engine="direct", eval_engine="direct",
-    graph_runs=5, **DAGGER_DEFAULTS, note="the paper's scale")
+    graph_runs=5, accuracy_runs=5, **DAGGER_DEFAULTS, note="the paper's scale")
 
 
 @dataclass

@@ -134,13 +134,23 @@ def _evaluation_step(cfg: PipelineConfig, model_dir: Path, eval_dir: Path,
             write_closed_loop(loop, sc, cfg.eval_engine, eval_dir / "runs" / label / who)
         results.append(ScenarioEvaluation(label=label, scenario=sc, expert=expert,
                                           learner=learner, accuracy=acc))
-    wall = sum(c.wall_time for r in results for c in (r.learner,))
+    wall = sum(r.learner.wall_time for r in results)
     evaluation = assemble_evaluation(model_dir, model.features.name, results,
                                      engine=cfg.eval_engine, first_run=cfg.eval_first_run,
                                      learner_name=results[0].learner.policy, wall_time=wall)
     evaluation.settings["command"] = f"unvail {cfg.name}"
     write_evaluation(evaluation, eval_dir)
     return evaluation
+
+
+def _accuracy_step(model_dir: Path, scenario: ScenarioConfig, first_run: int
+                   ) -> dict[str, Any]:
+    """The offline accuracy on the expert's states of ``scenario``'s runs from ``first_run``
+    (its ``source`` names the runs)."""
+    acc = offline_accuracy(model_dir, scenario, first_run)
+    last = first_run + scenario.runs - 1
+    acc["source"] = f"expert states of runs {first_run}..{last}, direct engine"
+    return acc
 
 
 def graph_check(graph: ClosedLoop, direct: ClosedLoop, scenario: str) -> dict[str, Any]:
@@ -157,9 +167,12 @@ def _chunks(first: int, count: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(size, first + count - a)) for a in range(first, first + count, size)]
 
 
-#: Estimated seconds per event on one core (orders ready steps only).
-_COST = {"record_graph": 1 / 2750, "record_direct": 1 / 14000, "loop_graph": 1 / 4500,
-         "expert_direct": 1 / 500000, "learner_direct": 1 / 50000}
+#: Estimated CPU seconds per event (per sample and epoch for training; orders ready steps
+#: only), measured on the paper's scale (``pipeline.json``'s ``cpu_seconds``).
+_COST = {"record_graph": 1 / 2750, "record_direct": 1 / 20000, "loop_graph": 1 / 10000,
+         "expert_direct": 1 / 1000000, "learner_direct": 1 / 60000,
+         "train_full": 10e-6, "train_paper": 5e-6, "accuracy_full": 24e-6,
+         "accuracy_paper": 9e-6}
 
 
 def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: list[Any], *,
@@ -182,7 +195,7 @@ def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: lis
     for f in cfg.features:
         d = cfg.dagger(f)
         epochs = cfg.epochs + (d.rounds * d.epochs * 1.5 if d else 0)
-        cost = samples * epochs * (18e-6 if f == "full" else 9e-6)
+        cost = samples * epochs * _COST[f"train_{f}"]
         steps.append(Step(f"train_{f}", _train_step, (cfg, f, out, config_file, progress),
                           after=("record_train", "record_test"), cost=cost))
     labels = scenario_labels(scenarios)
@@ -203,9 +216,11 @@ def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: lis
                 steps.append(Step(f"{f}_{label}_{a}", _closed_loop_step,
                                   (sc.replace(runs=n), model_dir, engine, a, None, progress),
                                   after=(f"train_{f}",), cost=learner_cost * n))
-            steps.append(Step(f"accuracy_{f}_{label}", offline_accuracy,
-                              (model_dir, sc, cfg.eval_first_run), after=(f"train_{f}",),
-                              cost=3e-6 * cfg.eval_runs * loop_events))
+            acc_runs = min(cfg.accuracy_runs or cfg.eval_runs, cfg.eval_runs)
+            steps.append(Step(f"accuracy_{f}_{label}", _accuracy_step,
+                              (model_dir, sc.replace(runs=acc_runs), cfg.eval_first_run),
+                              after=(f"train_{f}",),
+                              cost=_COST[f"accuracy_{f}"] * acc_runs * loop_events))
         steps.append(Step(
             f"evaluate_{f}", _evaluation_step,
             (cfg, model_dir, out / f"eval_{f}", scenarios, labels,
