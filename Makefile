@@ -6,6 +6,7 @@
 #   make test       lint and typecheck, then the whole pytest suite (PYTEST_ARGS="-k foo")
 #   make lint       ruff only
 #   make typecheck  mypy only (strict; configured in pyproject.toml)
+#   make ray        the optional Ray extra (`unvail sweep --backend ray`); `make test` installs it
 #   make demo       a short run of the emulator (`unvail demo`)
 #   make reproduce  the paper's experiments (`unvail reproduce`)
 #   make bench      every benchmarks/*.py
@@ -20,10 +21,11 @@ PYTHON_BOOTSTRAP ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.unvail-installed
+RAY_STAMP := $(VENV)/.unvail-ray-installed
 TEST_TIMEOUT_S ?= 900
 PYTEST_ARGS ?=
 
-.PHONY: venv .venv test lint typecheck demo reproduce bench clean distclean
+.PHONY: venv .venv ray test lint typecheck demo reproduce bench clean distclean
 
 venv .venv: $(STAMP)
 
@@ -35,6 +37,14 @@ $(STAMP): requirements.txt pyproject.toml
 	$(PY) -m pip install -qq --no-deps -e .
 	@touch $@
 
+# The Ray extra, exact versions (pip install ".[ray]" resolves to the same here). The test suite
+# runs the sweep on a real local Ray instance, so `make test` installs it rather than skip.
+ray: $(RAY_STAMP)
+
+$(RAY_STAMP): requirements-ray.txt $(STAMP)
+	$(PY) -m pip install -qq -r requirements-ray.txt
+	@touch $@
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
@@ -43,7 +53,7 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 # pytest's exit code 5 means it collected no test: report it as a failure, never as success.
-test: $(STAMP) lint typecheck
+test: $(STAMP) $(RAY_STAMP) lint typecheck
 	@rc=0; timeout -k 10 $(TEST_TIMEOUT_S) $(PY) -m pytest $(PYTEST_ARGS) || rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5)" >&2; fi; \
 	if [ $$rc -eq 124 ]; then echo "make test: pytest exceeded $(TEST_TIMEOUT_S) s" >&2; fi; \
