@@ -6,7 +6,8 @@ import json
 from pathlib import Path
 
 from unvail.experiments.generalist import GridCollector, ScenarioDistribution, train_generalist
-from unvail.experiments.sweep import RatesVector, build_spec, run_cell
+from unvail.experiments.sweep import build_spec
+from unvail.experiments.sweep_cells import RatesVector, run_cell
 from unvail_model.config import scenario_from_file
 
 

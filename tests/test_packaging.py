@@ -60,6 +60,12 @@ PIP_ONLY = {
     "lz4": "lz4",
     "backports": "backports.zstd",
 }
+# Imported module -> pip distribution, for optional extras (imported lazily, with an error
+# that names the extra): pinned in requirements-<extra>.txt and listed in pyproject's
+# [project.optional-dependencies], not required by package.xml (which says so in a comment).
+OPTIONAL_EXTRAS = {
+    "ray": "ray",   # unvail sweep --backend ray; requirements-ray.txt
+}
 # Standard-library modules of newer Pythons, imported with a fallback (compression.zstd: 3.14).
 NEWER_STDLIB = {"compression"}
 # "pkg/msg/Name" strings: message types loaded by name (unvail_ros.topics.msg_class).
@@ -79,26 +85,48 @@ def _pyproject() -> dict:
     return tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
 
 
-def _pins() -> dict[str, Requirement]:
-    """requirements.txt as {canonical name: requirement}; every line must be one ``==`` pin."""
+def _pins(file: str = "requirements.txt") -> dict[str, Requirement]:
+    """``file`` as {canonical name: requirement}; every line must be one ``==`` pin."""
     pins: dict[str, Requirement] = {}
-    for number, line in enumerate((REPO_ROOT / "requirements.txt").read_text().splitlines(), 1):
+    for number, line in enumerate((REPO_ROOT / file).read_text().splitlines(), 1):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue
         requirement = Requirement(line)
         specs = list(requirement.specifier)
         assert len(specs) == 1 and specs[0].operator == "==", (
-            f"requirements.txt:{number}: {line!r} is not an exact `name==version` pin"
+            f"{file}:{number}: {line!r} is not an exact `name==version` pin"
         )
         name = canonicalize_name(requirement.name)
-        assert name not in pins, f"requirements.txt:{number}: {requirement.name} pinned twice"
+        assert name not in pins, f"{file}:{number}: {requirement.name} pinned twice"
         pins[name] = requirement
     return pins
 
 
 def _pinned_version(requirement: Requirement) -> Version:
     return Version(next(iter(requirement.specifier)).version)
+
+
+def _extra_problems(module: str) -> list[str]:
+    """What is missing for the optional extra that provides ``module`` (OPTIONAL_EXTRAS)."""
+    dist = canonicalize_name(OPTIONAL_EXTRAS[module])
+    extras = {extra: [Requirement(line) for line in lines] for extra, lines
+              in _pyproject()["project"]["optional-dependencies"].items()}
+    listed = [(extra, r) for extra, rs in extras.items() for r in rs
+              if canonicalize_name(r.name) == dist]
+    if not listed:
+        return [f"list {OPTIONAL_EXTRAS[module]} in pyproject.toml "
+                "[project.optional-dependencies]"]
+    problems = []
+    for extra, requirement in listed:
+        file = f"requirements-{extra}.txt"
+        pins = _pins(file) if (REPO_ROOT / file).is_file() else {}
+        if dist not in pins:
+            problems.append(f"pin {OPTIONAL_EXTRAS[module]} in {file} (the {extra} extra)")
+        elif not requirement.specifier.contains(_pinned_version(pins[dist]), prereleases=True):
+            problems.append(f"pyproject's {extra} extra wants {requirement} but {file} pins "
+                            f"{pins[dist]}")
+    return problems
 
 
 def _imports_of(package: str) -> Iterator[tuple[str, Path, int]]:
@@ -162,6 +190,9 @@ def test_package_xml_declares_what_the_code_imports(package: str) -> None:
             if canonicalize_name(PIP_ONLY[module]) not in pins:
                 problems.append(f"{where}: pin {PIP_ONLY[module]} in requirements.txt")
             continue
+        if module in OPTIONAL_EXTRAS:
+            problems += [f"{where}: {p}" for p in _extra_problems(module)]
+            continue
         if module in ROSDEP_KEYS:
             key = ROSDEP_KEYS[module]
         elif (module in ROS_MODULES or module in ROS_PACKAGES
@@ -170,7 +201,7 @@ def test_package_xml_declares_what_the_code_imports(package: str) -> None:
         else:
             problems.append(
                 f"{where}: unknown import {module!r}; add its rosdep key to ROSDEP_KEYS "
-                "(or PIP_ONLY) in tests/test_packaging.py and to package.xml"
+                "(or PIP_ONLY, OPTIONAL_EXTRAS) in tests/test_packaging.py and to package.xml"
             )
             continue
         if key not in declared:
@@ -179,6 +210,13 @@ def test_package_xml_declares_what_the_code_imports(package: str) -> None:
                 f"src/{package}/package.xml"
             )
     assert not problems, "\n".join(sorted(set(problems)))
+
+
+@pytest.mark.parametrize("module", sorted(OPTIONAL_EXTRAS))
+def test_optional_extras_are_pinned_and_listed(module: str) -> None:
+    assert not _extra_problems(module), "\n".join(_extra_problems(module))
+    dist = canonicalize_name(OPTIONAL_EXTRAS[module])
+    assert dist not in _pins(), f"{dist} is an optional extra: pin it in its requirements-*.txt"
 
 
 def test_requirements_pin_everything_and_match_the_venv() -> None:

@@ -16,20 +16,17 @@ from typing import Any
 import pytest
 
 from unvail.experiments.backends import LocalBackend, RayBackend, SerialBackend
-from unvail.experiments.sweep import (
+from unvail.experiments.stats import summarise, t_interval, t_quantile
+from unvail.experiments.sweep import build_spec, run_sweep
+from unvail.experiments.sweep_cells import (
     CellTask,
     PolicySpec,
     SweepError,
-    build_spec,
     parse_loads,
     parse_policies,
     rate_vectors,
     read_results,
     run_cell,
-    run_sweep,
-    summarise,
-    t_interval,
-    t_quantile,
 )
 from unvail_model.config import ScenarioConfig
 from unvail_model.engine import run_direct
@@ -211,6 +208,29 @@ def test_local_pool_writes_the_serial_table_byte_for_byte(tmp_path: Path,
     assert "## Who wins where" in report and "proportional fair" in report
     for metric in ("dropped", "edt", "edt_median", "energy", "switches", "agreement"):
         assert (tmp_path / "local" / "figures" / f"{metric}.png").stat().st_size > 1000
+
+
+def test_a_killed_pool_worker_is_an_error_not_a_hang(tmp_path: Path,
+                                                    tiny_config: Path) -> None:
+    # GIVEN a sweep of 8 cells on a pool of 2 workers
+    import multiprocessing
+
+    tasks = _spec(tiny_config).tasks()
+    assert len(tasks) == 8
+    killed: list[int] = []
+
+    def done(result: Any) -> None:
+        # WHEN a worker is killed with SIGKILL after the first cell ends
+        if not killed:
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+                killed.append(child.pid)
+
+    # THEN the backend says so (and what to do) instead of waiting forever for the lost cells
+    with pytest.raises(SweepError, match="worker process of the local pool died"):
+        LocalBackend(2).run(tasks, done)
+    assert killed
+    assert not multiprocessing.active_children()
 
 
 def test_a_rerun_skips_stored_cells_and_refuses_other_settings(tmp_path: Path,

@@ -34,6 +34,8 @@
   <exec_depend>unvail_teleop</exec_depend>
   <!-- Run dependencies without a rosdep key, installed by pip from requirements.txt:
        rosbags, mcap, mcap-ros2-support, lz4 and backports.zstd (bag chunk decompression). -->
+  <!-- Optional, not a run dependency: ray, the pip extra of `unvail sweep` on the Ray backend
+       (pip install ".[ray]", pinned in requirements-ray.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 

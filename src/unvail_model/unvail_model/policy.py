@@ -28,12 +28,6 @@ class Observation(NamedTuple):
     active_ue: int          # the UE served at the previous event; -1 at a run's first event
     event: int              # event index within the run
 
-    @property
-    def uav_sector(self) -> int:
-        """Deprecated name of ``uav_sector_before``, kept only while the helpers of issue 11
-        finish; the lead removes it at integration (every caller in src/ uses the new name)."""
-        return self.uav_sector_before
-
 
 @runtime_checkable
 class Policy(Protocol):

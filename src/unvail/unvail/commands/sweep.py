@@ -22,7 +22,7 @@ _DEFAULT_POLICIES = "expert,max_queue,round_robin,max_weight,nearest,proportiona
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..experiments.backends import BACKENDS
-    from ..experiments.sweep import DEFAULT_FIRST_RUN, ENGINES
+    from ..experiments.sweep_cells import DEFAULT_FIRST_RUN, ENGINES
 
     p.add_argument("--config", type=Path, default=None,
                    help="scenario parameter file (default: config/paper.yaml)")

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..experiments.generalist import ScenarioDistribution, train_generalist
     from ..experiments.scenarios import default_config
-    from ..experiments.sweep import new_rates_vectors, rate_vectors
+    from ..experiments.sweep_cells import new_rates_vectors, rate_vectors
 
     if (args.out / "config.json").exists() and not args.force:
         raise UnvailError(f"{args.out} already holds a checkpoint (config.json); pass --force "

@@ -1,9 +1,9 @@
 """Where a sweep's cells run: in this process, in a local process pool, or as Ray tasks.
 
-Every backend runs the same function (``sweep.run_cell``) on the same picklable tasks and hands
-each result to ``done`` in this process as the cell ends, so the stored cells (and the tables
-built from them) do not depend on the backend; only the order cells end in and their wall
-times do.
+Every backend runs the same function (``sweep_cells.run_cell``) on the same picklable tasks
+and hands each result to ``done`` in this process as the cell ends, so the stored cells (and
+the tables built from them) do not depend on the backend; only the order cells end in and
+their wall times do.
 
 Ctrl-C: the pool's workers ignore SIGINT (a terminal sends it to the whole process group),
 so only this process sees it; the backend then stops the workers (the cells they were running
@@ -16,9 +16,11 @@ import multiprocessing
 import os
 import signal
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from .sweep import CellResult, CellTask, SweepError, run_cell
+from .sweep_cells import CellResult, CellTask, SweepError, run_cell
 
 __all__ = ["BACKENDS", "Backend", "SerialBackend", "LocalBackend", "RayBackend",
            "make_backend", "available_cpus"]
@@ -82,11 +84,15 @@ class LocalBackend:
         if workers <= 1:
             SerialBackend().run(tasks, done)
             return
+        # concurrent.futures rather than multiprocessing.Pool: a Pool whose worker dies (killed,
+        # out of memory, a module that fails to import) silently replaces it and waits forever
+        # for the lost cell; the executor raises BrokenProcessPool instead.
         saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
         os.environ.update({k: "1" for k in _THREAD_VARIABLES})  # inherited by the workers
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_worker)
         try:
-            ctx = multiprocessing.get_context("spawn")
-            pool = ctx.Pool(workers, initializer=_init_worker)
+            futures = [pool.submit(run_cell, t) for t in tasks]
         finally:
             for k, v in saved.items():
                 if v is None:
@@ -94,14 +100,26 @@ class LocalBackend:
                 else:
                     os.environ[k] = v
         try:
-            for result in pool.imap_unordered(run_cell, tasks, chunksize=1):
-                done(result)
-            pool.close()
+            for future in as_completed(futures):
+                done(future.result())
+        except BrokenProcessPool as err:
+            _stop_workers(pool)
+            raise SweepError(
+                "a worker process of the local pool died (killed, or out of memory) before its "
+                "cell ended; every finished cell is stored: run the same command again to "
+                "continue") from err
         except BaseException:
-            pool.terminate()
+            _stop_workers(pool)
             raise
-        finally:
-            pool.join()
+        pool.shutdown(wait=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel the cells not started and end the workers at once (their running cells are
+    lost; a worker ignores SIGINT, so it is terminated)."""
+    for child in multiprocessing.active_children():
+        child.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)  # joins the manager thread and the workers
 
 
 class RayBackend:

@@ -400,7 +400,7 @@ def paired_intervals(s: Any, confidence: float = 0.95) -> dict[str, Any]:
     """Per metric of ``INTERVAL_METRICS``: the mean over runs of the per-run paired difference
     of the mean per frame (learner minus expert) and its t-interval, absolute and relative
     to the expert's mean (``ScenarioEvaluation`` ``s``)."""
-    from .sweep import t_interval
+    from .stats import t_interval
 
     e = {(f.run, f.frame): f for f in s.expert.frames}
     lr = {(f.run, f.frame): f for f in s.learner.frames}

@@ -12,8 +12,9 @@ changes: all policies face the same packets and service demands (common random n
 same across cells too). Differences against the expert are therefore taken run by run.
 
 A cell is the unit of work of the backends (``unvail.experiments.backends``): it runs every
-policy on every run and returns one row per policy and run. Finished cells are stored as they
-end (``cells/<cell>.json``, written atomically); a rerun with the same settings skips them, so
+policy on every run and returns one row per policy and run (``.sweep_cells``: the grid and
+one cell; ``.stats``: the intervals). Finished cells are stored as they end
+(``cells/<cell>.json``, written atomically); a rerun with the same settings skips them, so
 an interrupted sweep loses at most the cells that were running. The tables are built from the
 stored cells only, in grid order, with floats written exactly (``repr``): the same settings
 give the same ``results.csv`` byte for byte, whatever backend and worker count ran them. Wall
@@ -31,8 +32,6 @@ import csv
 import hashlib
 import io
 import json
-import math
-import os
 import platform
 import time
 from collections.abc import Callable, Sequence
@@ -40,408 +39,28 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from unvail_model import __version__
 from unvail_model.config import ScenarioConfig, scenario_from_file
-from unvail_model.engine import run_direct
-from unvail_model.errors import UnvailError
-from unvail_model.expert import expert_ue
-from unvail_model.metrics import FrameMetrics
-from unvail_model.output import write_json_atomic
-from unvail_model.policy import ExpertPolicy, Observation, Policy
-
-__all__ = [
-    "SweepError",
-    "DEFAULT_FIRST_RUN",
-    "ENGINES",
-    "RESULT_COLUMNS",
-    "SUMMARY_METRICS",
-    "PolicySpec",
-    "RatesVector",
-    "Cell",
-    "CellTask",
-    "CellResult",
-    "SweepSpec",
-    "SweepResult",
-    "parse_policies",
-    "parse_loads",
-    "rate_vectors",
-    "new_rates_vectors",
-    "run_cell",
-    "run_sweep",
-    "build_spec",
-    "read_results",
-    "summarise",
-    "t_quantile",
-    "t_interval",
-    "write_text_atomic",
-]
-
-#: The first run index of a sweep (the evaluation runs: never used for training or DAgger).
-DEFAULT_FIRST_RUN = 1000
-ENGINES = ("direct", "graph")
-
-#: ``results.csv``: the cell, the policy, the run, then the run's metrics. Per-frame metrics
-#: (``delivered``, ``dropped``, ``edt``, ``energy``, ``service_time``, ``switches``, ``moves``)
-#: are means over the run's frames; ``edt_median`` is the median over its frames;
-#: ``longest_session`` is the run's (not cut at frame boundaries); ``agreement`` is the fraction
-#: of the run's decisions whose UE equals the expert's choice on the same observation.
-RESULT_COLUMNS = ("cell", "rates", "load", "arrival_rates", "policy", "run", "frames", "events",
-                  "end_reason", "delivered", "dropped", "edt", "edt_median", "energy",
-                  "service_time", "switches", "moves", "longest_session", "battery",
-                  "agreed", "agreement")
-_PER_FRAME = ("delivered", "dropped", "edt", "energy", "service_time", "switches", "moves")
-
-#: The metrics ``summary.csv`` summarises, and whether more is better (for "who wins").
-SUMMARY_METRICS: dict[str, bool] = {
-    "dropped": False, "edt": True, "edt_median": True, "energy": False, "switches": False,
-    "agreement": True, "delivered": True, "service_time": False, "longest_session": True,
-}
-
-
-class SweepError(UnvailError):
-    """A sweep cannot start or its outputs are inconsistent; the message says what to do."""
-
-
-# -- the pieces of the grid ---------------------------------------------------------------------
-@dataclass(frozen=True)
-class PolicySpec:
-    """One policy of a sweep: its label in the tables, its ``make_policy`` name, its model."""
-
-    label: str
-    name: str
-    model_path: str | None = None
-
-    def make(self) -> Policy:
-        from unvail_policy import make_policy
-
-        return make_policy(self.name, model_path=self.model_path)
-
-    def fingerprint(self) -> dict[str, Any]:
-        """What identifies the policy's decisions: name, model and the model's file hashes."""
-        out: dict[str, Any] = {"label": self.label, "name": self.name}
-        if self.model_path is not None:
-            out["model_path"] = self.model_path
-            h = hashlib.sha256()
-            for name in ("config.json", "weights.pt"):
-                p = Path(self.model_path) / name
-                if p.exists():
-                    h.update(name.encode())
-                    h.update(p.read_bytes())
-            out["model_sha256"] = h.hexdigest()
-        return out
-
-
-#: Policies that need a person at a terminal: never in a sweep.
-_INTERACTIVE = ("human",)
-
-
-def parse_policies(text: str | Sequence[str]) -> list[PolicySpec]:
-    """``expert,max_queue,bc:runs/bc,dag=bc:runs/dag`` -> specs, in order.
-
-    ``NAME`` or ``NAME:MODEL`` (``bc:DIR``), optionally prefixed with ``LABEL=``; the default
-    label of ``bc:DIR`` is the folder's name (``bc``, ``dag``; made unique with ``_2``...)."""
-    from unvail_policy import POLICY_NAMES
-
-    items = text.split(",") if isinstance(text, str) else list(text)
-    out: list[PolicySpec] = []
-    taken: set[str] = set()
-    for raw in items:
-        item = raw.strip()
-        if not item:
-            continue
-        label = None
-        if "=" in item:
-            label, item = (s.strip() for s in item.split("=", 1))
-        name, _, model = item.partition(":")
-        choices = [n for n in POLICY_NAMES if n not in _INTERACTIVE]
-        if name not in choices:
-            raise SweepError(f"--policies: {name!r} is not a policy a sweep can run; choose "
-                             f"among {', '.join(choices)} (bc as bc:CHECKPOINT_DIR)")
-        if name == "bc" and not model:
-            raise SweepError(f"--policies: {raw.strip()!r} needs a checkpoint folder, as "
-                             "bc:runs/bc")
-        if model and name != "bc":
-            raise SweepError(f"--policies: {raw.strip()!r}: only bc takes a model folder")
-        if model and not (Path(model) / "config.json").exists():
-            raise SweepError(f"--policies: {model} holds no checkpoint (config.json); train "
-                             "one with 'unvail train --out DIR'")
-        base = label or (Path(model).name if model else name)
-        label, i = base, 2
-        while label in taken:
-            label, i = f"{base}_{i}", i + 1
-        if "," in label or not label:
-            raise SweepError(f"--policies: bad label {label!r}")
-        taken.add(label)
-        out.append(PolicySpec(label=label, name=name, model_path=model or None))
-    if not out:
-        raise SweepError("--policies is empty; give e.g. expert,max_queue,round_robin")
-    if "expert" not in [p.name for p in out]:
-        out.insert(0, PolicySpec(label="expert", name="expert"))
-    return out
-
-
-def parse_loads(text: str) -> tuple[float, ...]:
-    """``START:STOP:STEP`` (STOP included), ``a,b,c`` or one number -> the loads.
-
-    Values are rounded to 10 decimals so that ``0.5:1.5:0.125`` gives exactly 0.5, 0.625, ..."""
-    try:
-        if ":" in text:
-            parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
-            start, stop, step = parts
-            if step <= 0 or stop < start:
-                raise ValueError
-            n = math.floor((stop - start) / step + 1e-9) + 1
-            loads = [round(start + i * step, 10) for i in range(n)]
-        else:
-            loads = [round(float(x), 10) for x in text.split(",") if x.strip()]
-    except ValueError as err:
-        raise SweepError(f"--load {text!r}: give START:STOP:STEP with STEP > 0 and "
-                         "STOP >= START (0.5:1.5:0.125), a list (0.5,1,1.5) or a number"
-                         ) from err
-    if not loads or any(not (v > 0 and math.isfinite(v)) for v in loads):
-        raise SweepError(f"--load {text!r}: every load must be a number > 0")
-    return tuple(dict.fromkeys(loads))
-
-
-@dataclass(frozen=True)
-class RatesVector:
-    """Arrival rates per UE before the load scales them, and their label in the tables."""
-
-    label: str
-    rates: tuple[float, ...]
-    source: str = ""
-
-
-def rate_vectors(base: ScenarioConfig, permutations: int, *, seed: int | None = None,
-                 extra: Sequence[RatesVector] = ()) -> list[RatesVector]:
-    """The configured rates, ``permutations`` distinct random reassignments of them to the
-    UEs (stream ``(seed, spawn_key=(8000,))``; a permutation that gives a vector already in
-    the list is drawn again), then ``extra`` (vectors equal to an earlier one are dropped)."""
-    rates = tuple(base.arrival_rates)
-    out = [RatesVector(base.name or "config", rates, "the configured order")]
-    distinct = len(set(_all_orders(rates))) if len(rates) <= 8 else math.inf
-    if permutations > distinct - 1:
-        raise SweepError(f"--permutations {permutations}: the rates {list(rates)} have only "
-                         f"{distinct - 1} other distinct order(s)")
-    rng = np.random.default_rng(np.random.SeedSequence(
-        base.seed if seed is None else seed, spawn_key=(8_000,)))
-    seen = {rates}
-    while len(out) < 1 + permutations:
-        order = tuple(int(i) for i in rng.permutation(len(rates)))
-        v = tuple(rates[i] for i in order)
-        if v in seen:
-            continue
-        seen.add(v)
-        out.append(RatesVector(f"perm{len(out)}", v,
-                               "UE i gets rate " + ", ".join(f"{j}" for j in order)
-                               + " of the configured list"))
-    labels = {v.label for v in out}
-    for e in extra:
-        if tuple(e.rates) not in seen:
-            seen.add(tuple(e.rates))
-            label, i = e.label, 2
-            while label in labels:   # labels name the cells' files: keep them unique
-                label, i = f"{e.label}_{i}", i + 1
-            labels.add(label)
-            out.append(RatesVector(label, tuple(e.rates), e.source))
-    return out
-
-
-def _all_orders(rates: tuple[float, ...]) -> list[tuple[float, ...]]:
-    import itertools
-
-    return list(itertools.permutations(rates))
-
-
-def new_rates_vectors(config: Path, files: Sequence[Path] | None = None) -> list[RatesVector]:
-    """The new-rates vectors: ``files``, or ``new_rates_1.yaml`` / ``new_rates_2.yaml`` next to
-    ``config`` (those that exist)."""
-    if files is None:
-        names = ("new_rates_1.yaml", "new_rates_2.yaml")
-        files = [p for p in (Path(config).parent / n for n in names) if p.exists()]
-    out = []
-    for f in files:
-        sc = scenario_from_file(f)
-        out.append(RatesVector(sc.name or Path(f).stem, tuple(sc.arrival_rates), str(f)))
-    return out
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One point of the grid: a rates vector scaled by a load."""
-
-    index: int
-    vector: RatesVector
-    load: float
-
-    @property
-    def rates(self) -> tuple[float, ...]:
-        return tuple(self.load * r for r in self.vector.rates)
-
-    @property
-    def key(self) -> str:
-        """The cell's file name stem (stable across runs: label and load)."""
-        safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in self.vector.label)
-        return f"{safe}_load{self.load:.10g}"
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"key": self.key, "rates": self.vector.label, "base_rates": list(
-            self.vector.rates), "load": self.load, "arrival_rates": list(self.rates)}
-
-
-@dataclass(frozen=True)
-class CellTask:
-    """Everything a worker needs to run one cell (picklable, no open resources)."""
-
-    cell: Cell
-    scenario: ScenarioConfig
-    policies: tuple[PolicySpec, ...]
-    runs: tuple[int, ...]
-    frames: int
-    engine: str = "direct"
-
-
-@dataclass
-class CellResult:
-    """One cell's rows (``RESULT_COLUMNS``), and where and how long it ran."""
-
-    key: str
-    rows: list[dict[str, Any]]
-    wall_time: float
-    worker: str
-    cpu_time: float = 0.0   # the worker process's CPU time spent on the cell
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"key": self.key, "rows": self.rows, "wall_time": self.wall_time,
-                "cpu_time": self.cpu_time, "worker": self.worker}
-
-
-# -- running one cell ---------------------------------------------------------------------------
-_POLICY_CACHE: dict[PolicySpec, Policy] = {}
-
-
-def _policy(spec: PolicySpec) -> Policy:
-    """The policy of ``spec``, loaded once per process (a checkpoint costs a torch import)."""
-    pol = _POLICY_CACHE.get(spec)
-    if pol is None:
-        pol = _POLICY_CACHE[spec] = spec.make()
-    return pol
-
-
-class _Agreement:
-    """Wraps a policy; counts, per run, its decisions whose UE equals the expert's choice on
-    the same observation (closed loop: on the states the wrapped policy visits). Both engines
-    call ``reset`` once per run, in run order."""
-
-    def __init__(self, inner: Policy) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.counts: list[list[int]] = []   # per run: [agreeing decisions, decisions]
-        self._limit, self._margin, self._threshold = 200, 40, 75
-
-    def reset(self, scenario: ScenarioConfig, ue_sectors: tuple[int, ...]) -> None:
-        self.inner.reset(scenario, ue_sectors)
-        self._limit, self._margin = scenario.queue_limit, scenario.overflow_margin
-        self._threshold = scenario.service_threshold
-        self.counts.append([0, 0])
-
-    def decide(self, obs: Observation) -> tuple[int, int]:
-        k, m = self.inner.decide(obs)
-        c = self.counts[-1]
-        c[0] += k == expert_ue(obs.queue_lengths, obs.active_ue, self._limit, self._margin,
-                               self._threshold)
-        c[1] += 1
-        return k, m
-
-
-def _median(values: Sequence[float]) -> float:
-    v = sorted(values)
-    n = len(v)
-    if not n:
-        return math.nan
-    return v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
-
-
-def _row(task: CellTask, label: str, run: int, frames: Sequence[FrameMetrics], events: int,
-         end_reason: str, longest: int, agreed: int, decisions: int) -> dict[str, Any]:
-    cell = task.cell
-    n = len(frames)
-    row: dict[str, Any] = {
-        "cell": cell.key, "rates": cell.vector.label, "load": cell.load,
-        "arrival_rates": ";".join(repr(r) for r in cell.rates), "policy": label, "run": run,
-        "frames": n, "events": events, "end_reason": end_reason}
-    for m in _PER_FRAME:
-        row[m] = math.fsum(float(getattr(f, m)) for f in frames) / n if n else math.nan
-    row["edt_median"] = _median([f.edt for f in frames])
-    row["longest_session"] = longest
-    row["battery"] = frames[-1].battery if n else math.nan
-    row["agreed"] = agreed
-    row["agreement"] = agreed / decisions if decisions else math.nan
-    return {c: row[c] for c in RESULT_COLUMNS}
-
-
-def run_cell(task: CellTask) -> CellResult:
-    """Run every policy of ``task`` on every run of its cell; one row per policy and run.
-
-    The direct engine runs the expert in its fast loop (its agreement is 1 by definition);
-    every other policy is wrapped to count its agreement. The graph engine runs each policy's
-    runs in one in-process graph (isolated from other processes)."""
-    start, cpu = time.perf_counter(), time.process_time()
-    cell = task.cell
-    scenario = task.scenario.replace(arrival_rates=cell.rates, frames=task.frames,
-                                     runs=len(task.runs), name=cell.key)
-    rows: list[dict[str, Any]] = []
-    for spec in task.policies:
-        policy = _policy(spec)
-        expert = type(policy) is ExpertPolicy
-        if task.engine == "direct":
-            for run in task.runs:
-                wrapped = None if expert else _Agreement(policy)
-                r = run_direct(scenario, wrapped or policy, run, task.frames)
-                agreed, decisions = (r.events, r.events) if wrapped is None else \
-                    wrapped.counts[-1]
-                rows.append(_row(task, spec.label, run, r.frames, r.events, r.end_reason,
-                                 r.longest_session, agreed, decisions))
-        else:
-            rows += _run_cell_graph(task, scenario, spec, policy, expert)
-    return CellResult(key=cell.key, rows=rows, wall_time=time.perf_counter() - start,
-                      worker=f"{platform.node()}:{os.getpid()}",
-                      cpu_time=time.process_time() - cpu)
-
-
-def _run_cell_graph(task: CellTask, scenario: ScenarioConfig, spec: PolicySpec,
-                    policy: Policy, expert: bool) -> list[dict[str, Any]]:
-    from .runner import run_scenario
-
-    rows = []
-    for first, count in _stretches(task.runs):
-        wrapped = _Agreement(policy)
-        result = run_scenario(scenario.replace(runs=count), engine="graph", first_run=first,
-                              policy=wrapped, telemetry_period=0, isolated=True)
-        if result.interrupted:
-            raise KeyboardInterrupt
-        for i, info in enumerate(result.runs):
-            run = int(info["run"])
-            frames = [f for f in result.frames if f.run == run]
-            agreed, decisions = wrapped.counts[i]
-            rows.append(_row(task, spec.label, run, frames, int(info["events"]),
-                             str(info["end_reason"]), int(info["longest_session"]),
-                             decisions if expert else agreed, decisions))
-    return rows
-
-
-def _stretches(runs: Sequence[int]) -> list[tuple[int, int]]:
-    out: list[tuple[int, int]] = []
-    for r in runs:
-        if out and out[-1][0] + out[-1][1] == r:
-            out[-1] = (out[-1][0], out[-1][1] + 1)
-        else:
-            out.append((r, 1))
-    return out
+from unvail_model.output import write_atomic, write_json_atomic
+
+from .stats import SUMMARY_COLUMNS, summarise
+from .sweep_cells import (
+    DEFAULT_FIRST_RUN,
+    ENGINES,
+    RESULT_COLUMNS,
+    Cell,
+    CellResult,
+    CellTask,
+    PolicySpec,
+    RatesVector,
+    SweepError,
+    new_rates_vectors,
+    parse_loads,
+    parse_policies,
+    rate_vectors,
+)
+
+__all__ = ["SweepSpec", "SweepResult", "run_sweep", "write_tables", "build_spec"]
 
 
 # -- the sweep ------------------------------------------------------------------------------------
@@ -515,22 +134,6 @@ class SweepResult:
     backend: str
     completed: bool
     files: dict[str, Path] = field(default_factory=dict)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """``text`` to ``path`` atomically (a temporary file in the same folder, then rename)."""
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _cell_path(out: Path, cell: Cell) -> Path:
@@ -657,175 +260,16 @@ def write_tables(spec: SweepSpec, out: Path, cells: Sequence[CellResult]) -> dic
                                                                     r["run"]))]
     files = {"results": out / "results.csv", "walls": out / "walls.csv",
              "summary": out / "summary.csv", "summary_json": out / "summary.json"}
-    write_text_atomic(files["results"], _csv_text(RESULT_COLUMNS, rows))
+    write_atomic(files["results"], _csv_text(RESULT_COLUMNS, rows))
     walls = [{"cell": c.key, "wall_time": c.wall_time, "cpu_time": c.cpu_time,
               "worker": c.worker} for c in cells]
-    write_text_atomic(files["walls"], _csv_text(("cell", "wall_time", "cpu_time", "worker"),
-                                                walls))
+    write_atomic(files["walls"], _csv_text(("cell", "wall_time", "cpu_time", "worker"),
+                                           walls))
     summary = summarise(rows, [p.label for p in spec.policies])
-    write_text_atomic(files["summary"], _csv_text(SUMMARY_COLUMNS, summary))
+    write_atomic(files["summary"], _csv_text(SUMMARY_COLUMNS, summary))
     write_json_atomic(files["summary_json"], {"format": "unvail-sweep-summary",
                                               "format_version": 1, "rows": summary})
     return files
-
-
-def read_results(path: str | Path) -> list[dict[str, Any]]:
-    """``results.csv`` back, numbers as int or float."""
-    out = []
-    with open(path, newline="", encoding="utf-8") as f:
-        for row in csv.DictReader(f):
-            out.append({k: _parse(k, v) for k, v in row.items()})
-    return out
-
-
-_TEXT_COLUMNS = {"cell", "rates", "arrival_rates", "policy", "end_reason", "metric", "worker"}
-
-
-def _parse(key: str, v: str) -> Any:
-    if key in _TEXT_COLUMNS:
-        return v
-    try:
-        return int(v)
-    except ValueError:
-        try:
-            return float(v)
-        except ValueError:
-            return v
-
-
-# -- statistics ---------------------------------------------------------------------------------
-def _betacf(a: float, b: float, x: float) -> float:
-    """The continued fraction of the regularised incomplete beta function (modified Lentz)."""
-    tiny, eps = 1e-300, 1e-15
-    qab, qap, qam = a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 10_000):
-        m2 = 2 * m
-        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + aa / c
-        c = c if abs(c) > tiny else tiny
-        h *= d * c
-        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (d if abs(d) > tiny else tiny)
-        c = 1.0 + aa / c
-        c = c if abs(c) > tiny else tiny
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < eps:
-            break
-    return h
-
-
-def _betainc(a: float, b: float, x: float) -> float:
-    """The regularised incomplete beta function ``I_x(a, b)``."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    ln = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x)
-          + b * math.log1p(-x))
-    front = math.exp(ln)
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _betacf(a, b, x) / a
-    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
-
-
-def _t_cdf(t: float, df: float) -> float:
-    tail = 0.5 * _betainc(df / 2.0, 0.5, df / (df + t * t))
-    return 1.0 - tail if t >= 0 else tail
-
-
-def t_quantile(p: float, df: float) -> float:
-    """The ``p`` quantile of Student's t distribution with ``df`` degrees of freedom (the
-    normal's for ``df = inf``), by bisection on the CDF (numpy and scipy not needed)."""
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"t_quantile: p = {p} must lie in (0, 1)")
-    if not df > 0:
-        raise ValueError(f"t_quantile: df = {df} must be > 0")
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    if p == 0.5:
-        return 0.0
-    cdf: Callable[[float], float] = (
-        (lambda x: 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))) if math.isinf(df)
-        else (lambda x: _t_cdf(x, df)))
-    lo, hi = 0.0, 1.0
-    while cdf(hi) < p:
-        lo, hi = hi, hi * 2.0
-        if hi > 1e12:
-            return math.inf
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if cdf(mid) < p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-13 * max(1.0, hi):
-            break
-    return 0.5 * (lo + hi)
-
-
-def t_interval(values: Sequence[float], confidence: float = 0.95
-               ) -> tuple[float, float, float]:
-    """``(mean, low, high)``: the mean and its two-sided t-interval (nan bounds for n < 2)."""
-    v = [float(x) for x in values if not math.isnan(float(x))]
-    n = len(v)
-    if n == 0:
-        return math.nan, math.nan, math.nan
-    mean = math.fsum(v) / n
-    if n < 2:
-        return mean, math.nan, math.nan
-    sd = math.sqrt(math.fsum((x - mean) ** 2 for x in v) / (n - 1))
-    half = t_quantile(0.5 + confidence / 2.0, n - 1) * sd / math.sqrt(n)
-    return mean, mean - half, mean + half
-
-
-SUMMARY_COLUMNS = ("cell", "rates", "load", "policy", "metric", "n", "mean", "ci_low",
-                   "ci_high", "expert_mean", "difference", "difference_ci_low",
-                   "difference_ci_high", "relative_difference", "relative_ci_low",
-                   "relative_ci_high", "significant")
-
-
-def summarise(rows: Sequence[dict[str, Any]], policies: Sequence[str],
-              metrics: Sequence[str] = tuple(SUMMARY_METRICS), confidence: float = 0.95
-              ) -> list[dict[str, Any]]:
-    """Per cell, policy and metric: the mean over runs with its t-interval, and the mean paired
-    difference against the expert (policy minus expert, run by run) with its t-interval; the
-    relative difference and its interval divide those by the expert's mean (nan when it is 0).
-    ``significant`` is 1 when the difference's interval excludes 0."""
-    cells: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        cells.setdefault(r["cell"], []).append(r)
-    out = []
-    for key, crow in cells.items():
-        expert = {r["run"]: r for r in crow if r["policy"] == "expert"}
-        for pol in policies:
-            mine = {r["run"]: r for r in crow if r["policy"] == pol}
-            if not mine:
-                continue
-            first = next(iter(mine.values()))
-            paired = sorted(mine.keys() & expert.keys())
-            for m in metrics:
-                mean, lo, hi = t_interval([mine[k][m] for k in sorted(mine)], confidence)
-                em = (math.fsum(float(expert[k][m]) for k in paired) / len(paired)
-                      if paired else math.nan)
-                d, dlo, dhi = t_interval([float(mine[k][m]) - float(expert[k][m])
-                                          for k in paired], confidence)
-                scale = abs(em) if em and not math.isnan(em) else math.nan
-                sig = (int(dlo > 0 or dhi < 0) if not (math.isnan(dlo) or math.isnan(dhi))
-                       else 0)
-                out.append({"cell": key, "rates": first["rates"], "load": first["load"],
-                            "policy": pol, "metric": m, "n": len(mine), "mean": mean,
-                            "ci_low": lo, "ci_high": hi, "expert_mean": em, "difference": d,
-                            "difference_ci_low": dlo, "difference_ci_high": dhi,
-                            "relative_difference": d / scale, "relative_ci_low": dlo / scale,
-                            "relative_ci_high": dhi / scale, "significant": sig})
-    return out
 
 
 def build_spec(*, config: str | Path, loads: str | Sequence[float] = "0.5:1.5:0.125",

@@ -17,7 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .sweep import SUMMARY_METRICS, SweepError, _parse, write_text_atomic
+from unvail_model.output import write_atomic
+
+from .sweep_cells import SUMMARY_METRICS, SweepError, _parse
 
 __all__ = ["POLICY_DESCRIPTIONS", "FIGURE_METRICS", "TARGETS", "write_sweep_report"]
 
@@ -140,7 +142,7 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
     buf = ["rates,policy,load,mean,ci_low,ci_high"]
     buf += [f"{t['rates']},{t['policy']},{t['load']!r},{t['mean']!r},{t['ci_low']!r},"
             f"{t['ci_high']!r}" for t in table]
-    write_text_atomic(path.with_suffix(".csv"), "\n".join(buf) + "\n")
+    write_atomic(path.with_suffix(".csv"), "\n".join(buf) + "\n")
     return path
 
 
@@ -222,7 +224,7 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Path]:
     lines += _targets(rows, policies, names)
     text = "\n".join(lines) + "\n"
     files["report"] = out / "report.md"
-    write_text_atomic(files["report"], text)
+    write_atomic(files["report"], text)
     return files
 
 
