@@ -71,7 +71,7 @@ bench: $(STAMP)
 	for f in "$${files[@]}"; do echo "== $$f"; $(PY) "$$f"; done
 
 clean:
-	rm -rf build install log runs out .pytest_cache .ruff_cache
+	rm -rf build install log runs out .pytest_cache .ruff_cache .mypy_cache
 	find . -path ./$(VENV) -prune -o \( -name __pycache__ -o -name '*.egg-info' \) \
 		-type d -print0 | xargs -0 rm -rf
 

@@ -498,6 +498,9 @@ def test_flying_in_a_real_terminal(ros_domain_id: int, tiny_config: Path,
         term.resize(100, 30)
         screen = term.wait_for(lambda t: all(f"UE {i}  sector" in t for i in range(5)),
                                "every UE's queue after the resize")
+        # the first decision is taken before any key (a command before it could not be
+        # replayed from the bag: script_from_bag refuses it)
+        screen = term.wait_for(lambda t: _event(t) >= 1, "the first events")
         assert "default: the longest queue, until you choose a UE" in screen
         assert "| 75 packets" in screen and "! 160 (40 from full)" in screen
         assert "drops so far in this frame" in screen and "the expert would choose" in screen
