@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -59,6 +59,18 @@ def next_ros_domain_id() -> int:
     block = max(1, span // count)
     offset = (index * block) % span
     return DOMAIN_ID_FIRST + offset + next(_domain_counter) % block
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _no_fast_dds_leftovers() -> Iterator[None]:
+    """Tests that kill node processes (and Fast DDS even on a clean exit) leave shared-memory
+    files in /dev/shm; at the end of the session remove the ones this session created that no
+    live process maps or locks (``unvail.system.dds``, as ``unvail launch`` does)."""
+    from unvail.system.dds import clean_shm, shm_files
+
+    before = shm_files()
+    yield
+    clean_shm(before)
 
 
 @pytest.fixture(scope="session")
