@@ -18,17 +18,6 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
-# The ament_python packages under src/, in dependency order.
-ROS_PACKAGES = (
-    "unvail_model",
-    "unvail_ros",
-    "unvail_policy",
-    "unvail_ue",
-    "unvail_bs",
-    "unvail_uav",
-    "unvail_teleop",
-    "unvail",
-)
 
 # Domain ids 0..232 work; 0 is everyone's default and ids above 101 put ports in the
 # ephemeral range (ROS_NOTES), so tests draw from 1..100.

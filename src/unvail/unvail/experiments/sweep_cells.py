@@ -39,6 +39,8 @@ from unvail_model.expert import expert_ue
 from unvail_model.metrics import FrameMetrics
 from unvail_model.policy import ExpertPolicy, Observation, Policy
 
+from ..report.tables import run_stretches
+
 __all__ = [
     "SweepError",
     "DEFAULT_FIRST_RUN",
@@ -398,7 +400,7 @@ def _run_cell_graph(task: CellTask, scenario: ScenarioConfig, spec: PolicySpec,
     from .runner import run_scenario
 
     rows = []
-    for first, count in _stretches(task.runs):
+    for first, count in run_stretches(task.runs):
         wrapped = _Agreement(policy)
         result = run_scenario(scenario.replace(runs=count), engine="graph", first_run=first,
                               policy=wrapped, telemetry_period=0, isolated=True)
@@ -412,16 +414,6 @@ def _run_cell_graph(task: CellTask, scenario: ScenarioConfig, spec: PolicySpec,
                              str(info["end_reason"]), int(info["longest_session"]),
                              decisions if expert else agreed, decisions))
     return rows
-
-
-def _stretches(runs: Sequence[int]) -> list[tuple[int, int]]:
-    out: list[tuple[int, int]] = []
-    for r in runs:
-        if out and out[-1][0] + out[-1][1] == r:
-            out[-1] = (out[-1][0], out[-1][1] + 1)
-        else:
-            out.append((r, 1))
-    return out
 
 
 # -- results.csv back ---------------------------------------------------------------------------
