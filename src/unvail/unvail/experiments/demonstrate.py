@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import sys
 import threading
 import time
@@ -34,6 +33,7 @@ from unvail_model.config import ScenarioConfig
 from unvail_model.errors import UnvailError
 from unvail_model.metrics import FrameMetrics
 from unvail_model.output import FramesWriter, write_json_atomic
+from unvail_model.signals import stop_signals
 
 __all__ = ["DemonstrationError", "DemonstrationResult", "run_demonstration",
            "evaluate_demonstration", "script_from_bag", "DEFAULT_REAL_TIME_FACTOR"]
@@ -281,7 +281,14 @@ def run_demonstration(scenario: ScenarioConfig, *, out_dir: str | Path, bag: str
 
         thread = threading.Thread(target=spin, name="demonstrate-executor", daemon=True)
         thread.start()
-        with _stop_on_signals(teleop, bs):
+
+        def on_signal(signum: int, frame: object) -> None:
+            # SIGTERM (and SIGINT without the UI, where curses makes it a KeyboardInterrupt)
+            # end the run after the current event, as ``q`` does
+            teleop.quit_requested.set()
+            bs.request_stop()
+
+        with stop_signals(on_signal):
             if show_ui:
                 from unvail_teleop.screen import run_screen
 
@@ -324,25 +331,6 @@ def run_demonstration(scenario: ScenarioConfig, *, out_dir: str | Path, bag: str
                             result.runs[0]["end_reason"] != "interrupted")
         write_json_atomic(out / "summary.json", result.summary(factor, script_path))
     return result
-
-
-@contextlib.contextmanager
-def _stop_on_signals(teleop: Any, bs: Any) -> Iterator[None]:
-    """SIGTERM (and SIGINT without the UI, where curses makes it a KeyboardInterrupt) end
-    the run after the current event, as ``q`` does."""
-    def on_signal(signum: int, frame: object) -> None:
-        teleop.quit_requested.set()
-        bs.request_stop()
-
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
-            old[sig] = signal.signal(sig, on_signal)
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
 
 
 # -- replay ----------------------------------------------------------------------------------

@@ -8,11 +8,9 @@ in one process with a private context and spins them with rclpy's ``EventsExecut
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from unvail_model.errors import UnvailError
 from unvail_model.metrics import EventRecord, FrameMetrics
 from unvail_model.output import FramesWriter, write_json_atomic
 from unvail_model.policy import Policy
+from unvail_model.signals import stop_signals
 from unvail_model.summary import summary_dict
 from unvail_model.summary import totals as summary_totals
 
@@ -80,19 +79,6 @@ class _Stop:
         self.requested = True
         for cb in self.callbacks:
             cb()
-
-
-@contextlib.contextmanager
-def _signals(stop: _Stop) -> Iterator[None]:
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
-            old[sig] = signal.signal(sig, stop)
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
 
 
 def _progress(total: int, enabled: bool, desc: str) -> Any:
@@ -153,7 +139,7 @@ def run_scenario(scenario: ScenarioConfig, *, engine: str = "graph",
     stop = _Stop()
     start = time.perf_counter()
     try:
-        with _signals(stop):
+        with stop_signals(stop):
             if engine == "direct":
                 _run_direct(scenario, result, policy, model_path, first_run, frame_done, stop,
                             bag, telemetry_period)

@@ -50,13 +50,14 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from unvail_model.config import ScenarioConfig, scenario_from_file
 from unvail_model.errors import UnvailError
+from unvail_model.signals import stop_signals
 
 from .colcon import cached_install, executable, find_sourced, install_env
 from .dds import clean_shm, free_domain_id, shm_files
@@ -331,19 +332,6 @@ def _frame_line(row: dict[str, str], done: int, total: int, elapsed: float) -> s
 
 # -- the launcher ---------------------------------------------------------------------------------
 
-@contextlib.contextmanager
-def _signals(handler: Callable[[int, object], None]) -> Iterator[None]:
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(ValueError):  # not the main thread
-            old[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-
-
 def _check_parameter_file(path: Path, overrides: dict[str, Any]) -> ScenarioConfig:
     """The scenario of ``path`` with the overrides. ``scenario_from_file`` checks the whole
     file first (``unvail_model.config.check_parameter_file``): an unknown parameter or a wrong
@@ -421,7 +409,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     total = scenario.runs * scenario.frames
     start = time.monotonic()
     handled = 0
-    with _signals(on_signal):
+    with stop_signals(on_signal):
         try:
             for n in [*others, *([recorder] if recorder else []), bs]:
                 result.pids[n.name] = n.start()
