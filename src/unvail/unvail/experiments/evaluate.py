@@ -122,6 +122,11 @@ class AgreementPolicy:
         c[1] += 1
         return k, m
 
+    def run_counts(self, run: int) -> tuple[int, int]:
+        """``(agreeing decisions, decisions)`` of one run, over all its frames."""
+        cs = [c for (r, _), c in self.counts.items() if r == run]
+        return sum(c[0] for c in cs), sum(c[1] for c in cs)
+
     @property
     def agreement(self) -> float:
         """Fraction of all decisions so far that equal the expert's (nan before any)."""

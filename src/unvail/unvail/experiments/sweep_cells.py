@@ -24,6 +24,7 @@ import hashlib
 import math
 import os
 import platform
+import statistics
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,11 +36,11 @@ import numpy as np
 from unvail_model.config import ScenarioConfig, scenario_from_file
 from unvail_model.engine import run_direct
 from unvail_model.errors import UnvailError
-from unvail_model.expert import expert_ue
 from unvail_model.metrics import FrameMetrics
-from unvail_model.policy import ExpertPolicy, Observation, Policy
+from unvail_model.policy import ExpertPolicy, Policy
 
 from ..report.tables import run_stretches
+from .evaluate import AgreementPolicy
 
 __all__ = [
     "SweepError",
@@ -314,38 +315,8 @@ def _policy(spec: PolicySpec) -> Policy:
     return pol
 
 
-class _Agreement:
-    """Wraps a policy; counts, per run, its decisions whose UE equals the expert's choice on
-    the same observation (closed loop: on the states the wrapped policy visits). Both engines
-    call ``reset`` once per run, in run order."""
-
-    def __init__(self, inner: Policy) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.counts: list[list[int]] = []   # per run: [agreeing decisions, decisions]
-        self._limit, self._margin, self._threshold = 200, 40, 75
-
-    def reset(self, scenario: ScenarioConfig, ue_sectors: tuple[int, ...]) -> None:
-        self.inner.reset(scenario, ue_sectors)
-        self._limit, self._margin = scenario.queue_limit, scenario.overflow_margin
-        self._threshold = scenario.service_threshold
-        self.counts.append([0, 0])
-
-    def decide(self, obs: Observation) -> tuple[int, int]:
-        k, m = self.inner.decide(obs)
-        c = self.counts[-1]
-        c[0] += k == expert_ue(obs.queue_lengths, obs.active_ue, self._limit, self._margin,
-                               self._threshold)
-        c[1] += 1
-        return k, m
-
-
 def _median(values: Sequence[float]) -> float:
-    v = sorted(values)
-    n = len(v)
-    if not n:
-        return math.nan
-    return v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
+    return statistics.median(values) if values else math.nan
 
 
 def _row(task: CellTask, label: str, run: int, frames: Sequence[FrameMetrics], events: int,
@@ -382,10 +353,10 @@ def run_cell(task: CellTask) -> CellResult:
         expert = type(policy) is ExpertPolicy
         if task.engine == "direct":
             for run in task.runs:
-                wrapped = None if expert else _Agreement(policy)
+                wrapped = None if expert else AgreementPolicy(policy, first_run=run)
                 r = run_direct(scenario, wrapped or policy, run, task.frames)
                 agreed, decisions = (r.events, r.events) if wrapped is None else \
-                    wrapped.counts[-1]
+                    wrapped.run_counts(run)
                 rows.append(_row(task, spec.label, run, r.frames, r.events, r.end_reason,
                                  r.longest_session, agreed, decisions))
         else:
@@ -401,15 +372,15 @@ def _run_cell_graph(task: CellTask, scenario: ScenarioConfig, spec: PolicySpec,
 
     rows = []
     for first, count in run_stretches(task.runs):
-        wrapped = _Agreement(policy)
+        wrapped = AgreementPolicy(policy, first_run=first)
         result = run_scenario(scenario.replace(runs=count), engine="graph", first_run=first,
                               policy=wrapped, telemetry_period=0, isolated=True)
         if result.interrupted:
             raise KeyboardInterrupt
-        for i, info in enumerate(result.runs):
+        for info in result.runs:
             run = int(info["run"])
             frames = [f for f in result.frames if f.run == run]
-            agreed, decisions = wrapped.counts[i]
+            agreed, decisions = wrapped.run_counts(run)
             rows.append(_row(task, spec.label, run, frames, int(info["events"]),
                              str(info["end_reason"]), int(info["longest_session"]),
                              decisions if expert else agreed, decisions))
