@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from unvail.cli import main
+from unvail.experiments.grid_steps import GridError, GridPlan
 from unvail.experiments.pipeline import (
     DEMO,
     REPRODUCE,
@@ -104,6 +105,13 @@ def test_pipeline_configs() -> None:
                        eval_frames=1)
     with pytest.raises(PipelineError, match="record_engine"):
         DEMO.replace(record_engine="fast")
+    # reproduce also trains the learner for every load and sweeps the learners; demo does not
+    assert REPRODUCE.grid is not None and DEMO.grid is None
+    assert REPRODUCE.grid.sweep_seeds >= 20 and "a sweep of every learner" in REPRODUCE.describe()
+    with pytest.raises(GridError, match="sweep_seeds"):
+        GridPlan(sweep_seeds=0)
+    with pytest.raises(GridError, match="load range"):
+        GridPlan(load=(1.5, 0.5))
 
 
 def test_reproduce_both_feature_sets_direct(tmp_path: Path, tiny_config: Path,
@@ -114,9 +122,12 @@ def test_reproduce_both_feature_sets_direct(tmp_path: Path, tiny_config: Path,
     code = main(["reproduce", "--config", str(config), "--out", str(out), "--engine", "direct",
                  "--eval-engine", "direct", "--train-runs", "1", "--test-runs", "1",
                  "--frames", "2", "--epochs", "1", "--eval-runs", "1", "--eval-frames", "2",
-                 "--no-new-rates", "--dagger", "0", "--quiet"])
+                 "--no-new-rates", "--dagger", "0", "--grid-runs", "2", "--grid-dagger", "1",
+                 "--sweep-load", "0.5,1", "--sweep-seeds", "2", "--sweep-frames", "1",
+                 "--quiet"])
     assert code == 0
-    assert "learner 'paper'" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "learner 'paper'" in printed and "across 2 cells" in printed
     # THEN both learners are trained and evaluated against the same expert runs
     full = json.loads((out / "eval_full" / "metrics.json").read_text())
     paper = json.loads((out / "eval_paper" / "metrics.json").read_text())
@@ -127,6 +138,28 @@ def test_reproduce_both_feature_sets_direct(tmp_path: Path, tiny_config: Path,
     report = (out / "report.md").read_text()
     assert "Learner with 'full' features" in report
     assert "Learner with 'paper' features" in report
+    # AND the learner for every load is trained, and the sweep ran the expert and all three
+    # learners on the same paired runs of every cell, stored as 'unvail sweep' stores it
+    info = json.loads((out / "model_generalist" / "generalist.json").read_text())
+    assert info["train_runs"] == 2
+    rows = (out / "sweep" / "results.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 4 * 2     # cells x policies x runs
+    assert {r.split(",")[4] for r in rows[1:]} == {"expert", "full", "paper", "generalist"}
+    assert len(list((out / "sweep" / "cells").glob("*.json"))) == 2
+    assert (out / "sweep" / "figures" / "agreement_learners.png").stat().st_size > 1000
+    assert "## Across loads" in report and "sweep/figures/agreement_learners.png" in report
+    grid = json.loads((out / "pipeline.json").read_text())["grid"]
+    assert set(grid["sweep"]["learners"]) == {"full", "paper", "generalist"}
+    assert grid["generalist"]["demonstrations"] == 2 * 100
+    # AND 'unvail sweep' with the same settings on that folder reuses every cell
+    before = (out / "sweep" / "results.csv").read_bytes()
+    policies = ",".join(["expert"] + [f"{p}=bc:{out / ('model_' + p)}"
+                                      for p in ("full", "paper", "generalist")])
+    assert main(["sweep", "--config", str(config), "--load", "0.5,1", "--permutations", "0",
+                 "--no-new-rates", "--policies", policies, "--seeds", "2", "--frames", "1",
+                 "--out", str(out / "sweep"), "--quiet", "--backend", "serial"]) == 0
+    assert "2 reused" in capsys.readouterr().out
+    assert (out / "sweep" / "results.csv").read_bytes() == before
     # AND running again into the same folder is refused without --force
     again = ["reproduce", "--config", str(config), "--out", str(out), "--engine", "direct",
              "--quiet"]

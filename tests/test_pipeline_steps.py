@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 
+from unvail.experiments.grid_steps import GridPlan
 from unvail.experiments.pipeline import REPRODUCE, run_pipeline
 from unvail.experiments.steps import Ref, Step, StepError, ranks, run_steps, simulate
 
@@ -89,7 +90,10 @@ def test_pipeline_parallel_equals_serial(tmp_path: Path, tiny_config: Path,
     cfg = REPRODUCE.replace(train_runs=1, test_runs=1, frames=2, epochs=1, eval_runs=3,
                             eval_frames=2, new_rates=False, dagger_rounds=1, dagger_runs=1,
                             dagger_frames=1, dagger_epochs=1, eval_chunk_runs=1,
-                            graph_runs=1)
+                            graph_runs=1,
+                            grid=GridPlan(runs=2, dagger_rounds=1, dagger_runs=2,
+                                          sweep_loads=(0.5, 1.0), sweep_seeds=2,
+                                          sweep_frames=1))
     results = {}
     for workers in (1, 2):
         out = tmp_path / f"w{workers}"
@@ -105,7 +109,8 @@ def test_pipeline_parallel_equals_serial(tmp_path: Path, tiny_config: Path,
         assert _numbers(a) == _numbers(b), rel
     for rel in ("eval_full/frames_paper.csv", "eval_paper/comparison.csv",
                 "eval_full/runs/paper/learner/frames.csv", "data/train_bag/train_bag.mcap",
-                "model_full/weights.pt"):
+                "model_full/weights.pt", "model_generalist/weights.pt", "sweep/results.csv",
+                "sweep/summary.csv"):
         assert ((tmp_path / "w1" / rel).read_bytes() == (tmp_path / "w2" / rel).read_bytes()), rel
     # AND the merged stretches hold all three runs, with agreement counted per frame
     s = results[2].evaluations["full"].scenarios[0]

@@ -18,6 +18,7 @@ points at it), so it never overwrites anything; with ``--out`` the folder must b
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
@@ -36,6 +37,7 @@ from ..experiments.pipeline import (
 )
 from ..experiments.runner import ENGINES
 from ..experiments.scenarios import default_config
+from ..experiments.sweep_cells import parse_loads
 from ..report.tables import format_table, pct, rel
 from .dagger_options import add_dagger_arguments
 
@@ -88,6 +90,24 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, base: PipelineConfig) -> 
     p.add_argument("--eval-chunk-runs", type=int, default=None,
                    help="closed-loop runs per step (the results do not depend on it; default "
                         f"{base.eval_chunk_runs})")
+    if base.grid is not None:
+        g = base.grid
+        p.add_argument("--no-grid", action="store_true",
+                       help="skip the learner for every load and the sweep across loads")
+        p.add_argument("--grid-runs", type=int, default=None,
+                       help=f"expert runs of the learner for every load (default {g.runs})")
+        p.add_argument("--grid-dagger", type=int, default=None, metavar="N",
+                       help=f"its DAgger rounds (default {g.dagger_rounds})")
+        p.add_argument("--sweep-load", default=None, metavar="LOADS",
+                       help="loads of the sweep, START:STOP:STEP or a,b,c (default "
+                            + ",".join(f"{x:g}" for x in g.sweep_loads) + ")")
+        p.add_argument("--sweep-permutations", type=int, default=None, metavar="P",
+                       help="random reassignments of the rates added to the sweep's vectors "
+                            f"(default {g.sweep_permutations})")
+        p.add_argument("--sweep-seeds", type=int, default=None,
+                       help=f"paired runs per sweep cell (default {g.sweep_seeds})")
+        p.add_argument("--sweep-frames", type=int, default=None,
+                       help=f"frames per sweep run (default {g.sweep_frames})")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes that run independent steps at once (recording, "
                         "the two trainings, closed loops); 1: one step after another in this "
@@ -151,6 +171,23 @@ def print_headline(result: Any) -> None:
               f"{c['events_per_second']:.0f}", "yes" if c["identical"] else "NO"]
              for who, c in g.items()],
             title="the headline closed loop in the ROS graph against the direct engine"))
+    grid = getattr(result, "grid", None)
+    if grid:
+        rows = []
+        for pol, s in grid["learners"].items():
+            w = s["lowest"]
+            rows.append([pol, f"{pct(w['agreement'])} ({w['rates']} x {w['load']:g})" if w else "",
+                         f"{s['agreement_99_point']} / {s['agreement_99_ci']}",
+                         f"{s['dropped_2pct_point']} / {s['dropped_2pct_ci']}",
+                         f"{s['edt_median_2pct_point']} / {s['edt_median_2pct_ci']}"])
+        print()
+        print(format_table(
+            ("learner", "lowest agreement (cell)", "agreement >= 99 %", "drops +-2 %",
+             "median EDT +-2 %"), rows,
+            title=f"every learner against the expert across {grid['cells']} cells (rates x "
+                  f"load), {grid['runs']} paired runs x {grid['frames']} frames; cells meeting "
+                  "each target by the mean / by the whole 95 % CI (the paper: one number, "
+                  "79.44 % on changed rates)"))
     cpu = getattr(result, "cpu", {}) or {}
     proc = getattr(result, "cpu_seconds", {}) or {}
     print()
@@ -181,6 +218,13 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
                                         else None),
                        graph_runs=args.graph_runs, eval_chunk_runs=args.eval_chunk_runs,
                        accuracy_runs=args.accuracy_runs)
+    if base.grid is not None:
+        grid = None if args.no_grid else base.grid.replace(
+            runs=args.grid_runs, dagger_rounds=args.grid_dagger,
+            sweep_loads=parse_loads(args.sweep_load) if args.sweep_load else None,
+            sweep_permutations=args.sweep_permutations, sweep_seeds=args.sweep_seeds,
+            sweep_frames=args.sweep_frames)
+        cfg = dataclasses.replace(cfg, grid=grid)
     config = args.config or default_config()
     out = prepare_out_dir(args.out, default_root=Path("runs") / base.name, force=args.force)
     print(f"unvail {base.name}: {cfg.describe()}")

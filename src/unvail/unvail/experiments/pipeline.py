@@ -51,6 +51,7 @@ from .evaluate import (
     load_scenarios,
     scenario_files,
 )
+from .grid_steps import GridPlan, grid_section
 from .pipeline_steps import graph_check, graph_check_runs, plan_steps
 from .runner import ENGINES
 from .steps import Step, available_cpus, run_steps, simulate
@@ -60,7 +61,7 @@ __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODU
            "relative_to_cwd", "plan_steps", "paired_intervals", "INTERVAL_METRICS"]
 
 #: What ``run_pipeline`` writes at the top of ``out`` (``--force`` removes exactly these).
-OUTPUTS = ("data", "report.md", "pipeline.json", "graph_check")
+OUTPUTS = ("data", "report.md", "pipeline.json", "graph_check", "sweep")
 _OUTPUT_PREFIXES = ("model_", "eval_")
 
 
@@ -98,6 +99,7 @@ class PipelineConfig:
     eval_chunk_runs: int = 5          # closed-loop runs per step (a fixed split, see plan_steps)
     graph_runs: int = 0               # the headline's first runs also in the graph (direct eval)
     accuracy_runs: int = 0            # offline accuracy on the first N eval runs (0: all)
+    grid: GridPlan | None = None      # the learner for every load and a sweep (grid_steps)
     note: str = ""
 
     def __post_init__(self) -> None:
@@ -156,12 +158,13 @@ class PipelineConfig:
                      if self.dagger_augment else "")
                   + f", {self.dagger_epochs} epochs each"
                   if self.dagger_rounds and self.dagger_features else "")
+        grid = f"; then {self.grid.describe()}" if self.grid is not None else ""
         return (f"{self.note}: {self.train_runs} expert training run(s) and {self.test_runs} "
                 f"test run(s) of {self.frames} frames (the paper: 10 runs of 50 frames x 1000 "
                 f"events); training with the paper's recipe, {self.epochs} epochs (the "
                 f"paper: 40), batch {self.batch_size}, features {', '.join(self.features)}"
                 f"{dagger}; closed loop over {self.eval_runs} run(s) of {self.eval_frames} "
-                "frames per scenario and policy")
+                f"frames per scenario and policy{grid}")
 
     def events(self, per_frame: int = 1000) -> dict[str, int]:
         """Events each stage runs, with ``per_frame`` events per frame."""
@@ -210,7 +213,8 @@ DEMO = PipelineConfig(
 REPRODUCE = PipelineConfig(
     name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=30,
     eval_frames=50, features=("full", "paper"), record_engine="direct", eval_engine="direct",
-    graph_runs=5, accuracy_runs=5, **DAGGER_DEFAULTS, note="the paper's scale")
+    graph_runs=5, accuracy_runs=5, **DAGGER_DEFAULTS, grid=GridPlan(),
+    note="the paper's scale")
 
 
 @dataclass
@@ -231,6 +235,8 @@ class PipelineResult:
     graph_check: dict[str, dict[str, Any]] = field(default_factory=dict)
     idle_estimate: dict[str, float] = field(default_factory=dict)   # workers -> seconds
     cpu_seconds: dict[str, float] = field(default_factory=dict)   # per phase
+    generalist: dict[str, Any] | None = None   # generalist.json of the learner for every load
+    grid: dict[str, Any] | None = None         # grid_steps.grid_summary of the sweep
 
     def to_dict(self) -> dict[str, Any]:
         cfg = dataclasses.asdict(self.config)
@@ -242,6 +248,8 @@ class PipelineResult:
                 "idle_estimate": self.idle_estimate,
                 "record": self.record, "training": self.training,
                 "headline": headline(self),
+                "grid": {"generalist": self.generalist, "sweep": self.grid}
+                if self.generalist is not None or self.grid is not None else None,
                 "report": str(self.report) if self.report else None,
                 "versions": {"unvail": __version__, "python": platform.python_version()}}
 
@@ -434,6 +442,8 @@ def _phase(name: str) -> str:
         return "closed_loop_expert"
     if name.startswith("graph_"):
         return "graph_check"
+    if name.startswith("sweep_"):
+        return "sweep"
     if name.startswith(("accuracy_", "evaluate_")):
         return "evaluate_" + name.split("_")[1]
     return "evaluate_" + name.split("_")[0]
@@ -471,7 +481,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
     t0 = time.perf_counter()
 
     def started(step: Step, worker: int) -> None:
-        if not (step.name.startswith(("expert_", "accuracy_")) or _is_chunk(step.name, cfg)):
+        if not _quiet_step(step.name, cfg):
             log(f"[{time.perf_counter() - t0:6.1f} s] start {step.name} (worker {worker})")
 
     def done(res: Any) -> None:
@@ -485,11 +495,15 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
             if len(record["sets"]) == 2:
                 record["sets"] = {k: record["sets"][k] for k in ("train", "test")}
                 write_json_atomic(data / "record.json", record)
+        elif res.name == "train_generalist":
+            result.generalist = res.value
+        elif res.name == "sweep_tables":
+            result.grid = res.value
         elif res.name.startswith("train_"):
             result.training[res.name.split("_", 1)[1]] = res.value
         elif res.name.startswith("evaluate_"):
             result.evaluations[res.name.split("_", 1)[1]] = res.value
-        if not (res.name.startswith(("expert_", "accuracy_")) or _is_chunk(res.name, cfg)):
+        if not _quiet_step(res.name, cfg):
             log(f"[{time.perf_counter() - t0:6.1f} s] done  {res.name} in {res.seconds:.1f} s")
         _timings(result)
         _write_state(result)
@@ -516,8 +530,10 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
     _timings(result)
     from ..report.report import write_pipeline_report
 
+    header = _header(result, config_file) + "\n" + "\n".join(
+        grid_section(out, result.grid, result.generalist))
     result.report = write_pipeline_report(out, [out / f"eval_{f}" for f in cfg.features],
-                                          _header(result, config_file), render=False)
+                                          header, render=False)
     result.timings["total"] = time.perf_counter() - t0
     _write_state(result)
     return result
@@ -525,6 +541,12 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
 
 def _is_chunk(name: str, cfg: PipelineConfig) -> bool:
     return any(name.startswith(f"{f}_") for f in cfg.features)
+
+
+def _quiet_step(name: str, cfg: PipelineConfig) -> bool:
+    """Steps too many to log one by one (closed-loop stretches, sweep parts)."""
+    return (name.startswith(("expert_", "accuracy_"))
+            or (name.startswith("sweep_") and name != "sweep_tables") or _is_chunk(name, cfg))
 
 
 def _timings(result: PipelineResult) -> None:
@@ -538,8 +560,9 @@ def _timings(result: PipelineResult) -> None:
         spans[ph] = [min(lo, st["start"]), max(hi, st["end"])]
         cpu[ph] = cpu.get(ph, 0.0) + st["seconds"]
         proc[ph] = proc.get(ph, 0.0) + st.get("cpu_seconds", 0.0)
-    order = ["record", *[f"train_{f}" for f in result.config.features], "closed_loop_expert",
-             *[f"evaluate_{f}" for f in result.config.features], "graph_check", "report"]
+    order = ["record", *[f"train_{f}" for f in result.config.features], "train_generalist",
+             "closed_loop_expert", *[f"evaluate_{f}" for f in result.config.features],
+             "graph_check", "sweep", "report"]
     total = result.timings.get("total")
     result.timings = {ph: spans[ph][1] - spans[ph][0] for ph in order if ph in spans}
     result.cpu = {ph: cpu[ph] for ph in order if ph in cpu}

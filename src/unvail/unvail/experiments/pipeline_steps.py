@@ -24,6 +24,7 @@ from unvail_model.output import frames_csv_text, write_atomic, write_json_atomic
 from unvail_model.summary import summary_dict
 
 from .evaluate import ClosedLoop, Evaluation, offline_accuracy, write_evaluation
+from .grid_steps import plan_grid_steps
 from .steps import Ref, Step
 
 if TYPE_CHECKING:
@@ -242,7 +243,7 @@ def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: lis
                           (sc, out / f"model_{f}", "graph", cfg.eval_first_run,
                            out / "graph_check" / labels[0] / "learner", progress),
                           after=(f"train_{f}",), cost=g_cost))
-    return steps
+    return steps + plan_grid_steps(cfg, out, config_file, epf, progress=progress)
 
 
 def _report_step(eval_dir: Path) -> Path:

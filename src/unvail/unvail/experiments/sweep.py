@@ -60,7 +60,7 @@ from .sweep_cells import (
     rate_vectors,
 )
 
-__all__ = ["SweepSpec", "SweepResult", "run_sweep", "write_tables", "build_spec"]
+__all__ = ["SweepSpec", "SweepResult", "run_sweep", "write_tables", "build_spec", "store_cell"]
 
 
 # -- the sweep ------------------------------------------------------------------------------------
@@ -140,6 +140,16 @@ def _cell_path(out: Path, cell: Cell) -> Path:
     return out / "cells" / f"{cell.key}.json"
 
 
+def store_cell(out: Path, spec: SweepSpec, cell: Cell, result: CellResult, *,
+               backend: str, settings_hash: str | None = None) -> None:
+    """Store one finished cell (atomically) where ``run_sweep`` looks for it
+    (``settings_hash``: ``spec.settings_hash()``, if the caller has it)."""
+    h = settings_hash or spec.settings_hash()
+    write_json_atomic(_cell_path(out, cell), {"settings_hash": h,
+                                              "cell": cell.to_dict(), "backend": backend,
+                                              **result.to_dict()})
+
+
 def _load_cell(path: Path, cell: Cell, settings_hash: str) -> CellResult | None:
     """A stored cell if it is this sweep's (same settings and cell), else None."""
     try:
@@ -209,10 +219,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, backend: Any = None,
                    dynamic_ncols=True, smoothing=0.1)
 
     def finished(result: CellResult) -> None:
-        cell = by_key[result.key]
-        write_json_atomic(_cell_path(out, cell), {"settings_hash": h, "cell": cell.to_dict(),
-                                                  "backend": backend.name,
-                                                  **result.to_dict()})
+        store_cell(out, spec, by_key[result.key], result, backend=backend.name,
+                   settings_hash=h)
         done[result.key] = result
         if bar is not None:
             bar.update(1)

@@ -21,7 +21,8 @@ from unvail_model.output import write_atomic
 
 from .sweep_cells import SUMMARY_METRICS, SweepError, _parse
 
-__all__ = ["POLICY_DESCRIPTIONS", "FIGURE_METRICS", "TARGETS", "write_sweep_report"]
+__all__ = ["POLICY_DESCRIPTIONS", "FIGURE_METRICS", "TARGETS", "write_sweep_report",
+           "write_learner_curve", "read_sweep"]
 
 #: What each policy does, for the report (``make_policy`` names).
 POLICY_DESCRIPTIONS: dict[str, str] = {
@@ -86,8 +87,27 @@ def _num(v: float) -> str:
     return f"{v:.3g}" if a < 1000 else f"{v:,.0f}"
 
 
+def read_sweep(out_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """``(sweep.json, summary.csv rows)`` of the sweep in ``out_dir``."""
+    out = Path(out_dir)
+    return _read_manifest(out), _read_summary(out)
+
+
+def write_learner_curve(out_dir: str | Path, learners: Sequence[str], *,
+                        reference: tuple[float, str] | None = None) -> Path:
+    """``figures/agreement_learners.png`` (+ ``.csv``): the learners' closed-loop agreement
+    against the load, one panel per rates vector, with a dashed line at ``reference``
+    (value, label), e.g. the paper's one number for changed rates."""
+    out = Path(out_dir)
+    manifest, rows = read_sweep(out)
+    vectors = [v["label"] for v in manifest["vectors"]]
+    return _figure(out, "agreement", rows, vectors, list(learners), reference=reference,
+                   stem="agreement_learners")
+
+
 def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequence[str],
-            policies: Sequence[str]) -> Path:
+            policies: Sequence[str], *, reference: tuple[float, str] | None = None,
+            stem: str | None = None) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -116,6 +136,8 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
             ax.fill_between(x, lo, hi, color=colour, alpha=0.18, lw=0)
             table += [{"rates": vec, "policy": pol, "load": p[0], "mean": p[1],
                        "ci_low": p[2], "ci_high": p[3]} for p in pts]
+        if reference is not None:
+            ax.axhline(reference[0], color="gray", ls=":", lw=1.2, label=reference[1])
         ax.set_title(vec, fontsize=9)
         ax.grid(alpha=0.3)
         if metric in ("edt", "edt_median"):
@@ -134,7 +156,7 @@ def _figure(out: Path, metric: str, rows: list[dict[str, Any]], vectors: Sequenc
                         bottom=0.75 / height + 0.35 / height * (len(labels) > 7),
                         wspace=0.25, hspace=0.35)
     fig.suptitle(f"{title}: mean over paired runs, 95 % t-interval bands", fontsize=10)
-    path = out / "figures" / f"{metric}.png"
+    path = out / "figures" / f"{stem or metric}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     fig.savefig(tmp, dpi=110, format="png")
