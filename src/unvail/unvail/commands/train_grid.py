@@ -16,6 +16,8 @@ from pathlib import Path
 
 from unvail_model.errors import UnvailError
 
+from ..experiments.grid_steps import GridPlan
+
 __all__ = ["add_arguments", "run"]
 
 
@@ -29,15 +31,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "drawn from (default 0: every run permutes its vector anyway)")
     p.add_argument("--no-new-rates", action="store_true",
                    help="draw from the configured rates only, not the new-rates vectors")
-    p.add_argument("--runs", type=int, default=50, help="expert runs (default 50)")
-    p.add_argument("--frames", type=int, default=2, help="frames per expert run (default 2)")
+    g = GridPlan()   # the defaults unvail reproduce trains its learner for every load with
+    p.add_argument("--runs", type=int, default=g.runs, help=f"expert runs (default {g.runs})")
+    p.add_argument("--frames", type=int, default=g.frames,
+                   help=f"frames per expert run (default {g.frames})")
     p.add_argument("--test-runs", type=int, default=2, help="test runs (default 2)")
     p.add_argument("--epochs", type=int, default=40, help="behavioural-cloning epochs")
     p.add_argument("--seed", type=int, default=0, help="training seed")
-    p.add_argument("--dagger", type=int, default=4, metavar="N", help="DAgger rounds (4)")
-    p.add_argument("--dagger-runs", type=int, default=50, help="learner runs per round (50)")
-    p.add_argument("--dagger-frames", type=int, default=2, help="frames per learner run (2)")
-    p.add_argument("--dagger-epochs", type=int, default=5, help="epochs per retraining (5)")
+    p.add_argument("--dagger", type=int, default=g.dagger_rounds, metavar="N",
+                   help=f"DAgger rounds ({g.dagger_rounds})")
+    p.add_argument("--dagger-runs", type=int, default=g.dagger_runs,
+                   help=f"learner runs per round ({g.dagger_runs})")
+    p.add_argument("--dagger-frames", type=int, default=g.dagger_frames,
+                   help=f"frames per learner run ({g.dagger_frames})")
+    p.add_argument("--dagger-epochs", type=int, default=g.dagger_epochs,
+                   help=f"epochs per retraining ({g.dagger_epochs})")
     p.add_argument("--dagger-augment", type=int, default=1,
                    help="perturbed, expert-labelled copies per visited state (1)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder to write")

@@ -55,27 +55,31 @@ class GridPlan:
     The generalist: ``runs`` expert runs of ``frames`` frames, each in a scenario drawn from
     the rates vectors (the configured rates and the new-rates vectors), permuted and scaled by
     a load uniform in ``load``; BC with the pipeline's epochs; then ``dagger_rounds`` rounds of
-    ``dagger_runs`` fresh runs x ``dagger_frames`` frames (with the pipeline's DAgger epochs,
-    learning rate and perturbed copies). The sweep: every rates vector (configured, the
-    new-rates ones, ``sweep_permutations`` random reassignments) x ``sweep_loads``, the expert
-    and every learner on ``sweep_seeds`` paired runs of ``sweep_frames`` frames from the
-    evaluation runs, in the direct engine.
+    ``dagger_runs`` fresh runs x ``dagger_frames`` frames, each retraining ``dagger_epochs``
+    epochs (with the pipeline's DAgger learning rate and perturbed copies). The defaults are
+    those measured in docs/sweep.md: runs of several frames, because a learner that has only
+    seen first frames (the start-of-run transient) meets states it never saw from the second
+    frame on (lowest agreement 93 % over 5-frame runs with ``frames = dagger_frames = 1``).
+    The sweep: every rates vector (configured, the new-rates ones, ``sweep_permutations``
+    random reassignments) x ``sweep_loads``, the expert and every learner on ``sweep_seeds``
+    paired runs of ``sweep_frames`` frames from the evaluation runs, in the direct engine.
     """
 
     load: tuple[float, float] = (0.5, 1.5)
     runs: int = 50
-    frames: int = 1
-    dagger_rounds: int = 4
+    frames: int = 2
+    dagger_rounds: int = 5
     dagger_runs: int = 50
-    dagger_frames: int = 1
+    dagger_frames: int = 4
+    dagger_epochs: int = 3
     sweep_loads: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
     sweep_permutations: int = 0
     sweep_seeds: int = 20
     sweep_frames: int = 5
 
     def __post_init__(self) -> None:
-        for name in ("runs", "frames", "dagger_runs", "dagger_frames", "sweep_seeds",
-                     "sweep_frames"):
+        for name in ("runs", "frames", "dagger_runs", "dagger_frames", "dagger_epochs",
+                     "sweep_seeds", "sweep_frames"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise GridError(f"grid option {name} = {v!r} is invalid: allowed an integer "
@@ -101,7 +105,8 @@ class GridPlan:
         return (f"the learner for every load ({self.runs} expert runs x {self.frames} frame(s)"
                 f" drawn across loads {self.load[0]:g}-{self.load[1]:g} and rate permutations, "
                 f"{self.dagger_rounds} DAgger round(s) of {self.dagger_runs} runs x "
-                f"{self.dagger_frames} frame(s)); a sweep of every learner against the expert "
+                f"{self.dagger_frames} frame(s), {self.dagger_epochs} epochs each); a sweep of "
+                "every learner against the expert "
                 f"over {len(self.sweep_loads)} loads x every rates vector, {self.sweep_seeds} "
                 f"paired runs x {self.sweep_frames} frames per cell")
 
@@ -125,7 +130,7 @@ def _generalist_step(config_file: Path, out_dir: Path, cfg: PipelineConfig,
         dist, out_dir, train_runs=plan.runs, frames=plan.frames, test_runs=cfg.test_runs,
         epochs=cfg.epochs, batch_size=cfg.batch_size, seed=cfg.seed,
         dagger_rounds=plan.dagger_rounds, dagger_runs=plan.dagger_runs,
-        dagger_frames=plan.dagger_frames, dagger_epochs=cfg.dagger_epochs,
+        dagger_frames=plan.dagger_frames, dagger_epochs=plan.dagger_epochs,
         dagger_lr=cfg.dagger_lr if cfg.dagger_lr is not None else 3e-4,
         dagger_augment=cfg.dagger_augment, progress=progress, log=step_log)
 
@@ -210,7 +215,7 @@ def plan_grid_steps(cfg: PipelineConfig, out: Path, config_file: Path, events_pe
     demos = plan.runs * plan.frames * events_per_frame
     visited = plan.dagger_runs * plan.dagger_frames * events_per_frame * (1 + cfg.dagger_augment)
     retrain = sum(demos + k * visited for k in range(1, plan.dagger_rounds + 1))
-    cost = (demos * cfg.epochs + retrain * cfg.dagger_epochs) * _TRAIN_SAMPLE_EPOCH
+    cost = (demos * cfg.epochs + retrain * plan.dagger_epochs) * _TRAIN_SAMPLE_EPOCH
     steps = [Step("train_generalist", _generalist_step,
                   (config_file, out / GENERALIST, cfg, progress), cost=cost)]
     spec = sweep_spec(cfg, out, config_file)
