@@ -9,9 +9,12 @@ and test / validation / training accuracy. ``--quick`` is a short measurement (5
 run, 4 epochs); ``--repeat`` trains each set several times, alternating, and takes the best
 time of each, which steadies the ratio on a loaded machine. Targets: training under 3 minutes
 on 2 cores; test accuracy >= 99.5 % (full) and >= 97.5 % (paper); ``full`` at most 1.2x
-``paper``. The thermometer code of ``full`` is never built: the first layer trains on the
-queue lengths (``unvail_policy._fastmlp``); what ``full`` still pays is Adam over 40 x 1 006
-first-layer weights instead of 40 x 11, and the segment sums of the first layer.
+``paper`` (issue 12). The thermometer code of ``full`` is never built: the first layer trains
+on the queue lengths, and validation and the final train / validation / test metrics compute
+it as table lookups (``unvail_policy._fastmlp``). What ``full`` still pays per step is Adam
+over 40 x 1 006 first-layer weights instead of 40 x 6, the first layer's segment sums,
+products and gradient copy, and building each chunk's segments (that module's doc says why
+these stay).
 ``UNVAIL_TORCH_PRIVATE=0`` measures the public-API fallback (``unvail_policy.torch_compat``).
 
     python benchmarks/train.py                       # the paper recipe, both feature sets
@@ -70,13 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     test_runs = list(range(args.train_runs, args.train_runs + args.test_runs))
     t = time.perf_counter()
     sets = []
-    for name, runs in (("train", train_runs), ("test", test_runs)):
-        cached = (args.data_cache / f"paper_{name}_{runs[0]}-{runs[-1]}_{args.frames}f.npz"
+    for name, ids in (("train", train_runs), ("test", test_runs)):
+        cached = (args.data_cache / f"paper_{name}_{ids[0]}-{ids[-1]}_{args.frames}f.npz"
                   if args.data_cache else None)
         if cached is not None and cached.exists():
             sets.append(load_samples(cached))
         else:
-            s = expert_samples(PAPER, runs, args.frames)
+            s = expert_samples(PAPER, ids, args.frames)
             if cached is not None:
                 save_samples(cached, s)
             sets.append(s)
@@ -90,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     warm = train_set.select(slice(0, min(len(train_set), 20_000)))
     for name in names:
         train(warm, config=TrainConfig(features=name, epochs=1, seed=args.seed), progress=False)
-    runs: dict[str, list[dict[str, object]]] = {name: [] for name in names}
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in names}
     for rep in range(args.repeat):
         # alternate the order, so that a change in the machine's load hits both sides
         for name in (names if rep % 2 == 0 else names[::-1]):

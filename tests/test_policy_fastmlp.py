@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from unvail_policy._fastmlp import FlatMlp, ThermometerCode
+from unvail_policy._fastmlp import FlatMlp, ThermometerCode, table_logits
 from unvail_policy.features import Featurizer, feature_spec
 from unvail_policy.network import BcNetwork, NetworkConfig, glorot_init_
 
@@ -122,3 +122,67 @@ def test_thermometer_code_segments() -> None:
     assert not c[14].any() and c[15].tolist() == [1, 1, 1]
     with pytest.raises(ValueError, match="expected"):
         code.prepare(q[:2], np.array([1, -1]), 3)
+
+
+def _reference_segments(q: np.ndarray, p: np.ndarray, batch: int, limit: int
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``ThermometerCode.prepare`` written out plainly, one batch and one UE at a time."""
+    n = q.shape[1]
+    count, slots, rows = len(q) // batch, n * (batch + 1) + n + 1, n * limit + n + 1
+    seg = np.zeros((count, rows), np.int64)
+    starts = np.zeros((count, slots), np.int64)
+    code = np.zeros((count, slots, batch), np.float32)
+    for c in range(count):
+        qb, pb = np.clip(q[c * batch:(c + 1) * batch], 0, limit), p[c * batch:(c + 1) * batch]
+        for i in range(n):
+            ranked = sorted(qb[:, i])
+            for k in range(batch + 1):
+                starts[c, i * (batch + 1) + k] = i * limit + (ranked[k - 1] if k else 0)
+                if k < batch:
+                    code[c, i * (batch + 1) + k] = qb[:, i] >= ranked[k]
+            for j in range(1, limit + 1):
+                seg[c, i * limit + j - 1] = i * (batch + 1) + int((qb[:, i] < j).sum())
+        for k in range(n + 1):                      # the active UE one-hot, then the bias
+            seg[c, n * limit + k] = n * (batch + 1) + k
+            starts[c, n * (batch + 1) + k] = n * limit + k
+            code[c, n * (batch + 1) + k] = (pb == k) if k < n else 1.0
+    return seg, starts, code
+
+
+@pytest.mark.parametrize(("ues", "limit", "batch", "count"),
+                         [(UES, LIMIT, 8, 3), (UES, LIMIT, 1, 4), (1, 1, 5, 2), (5, 200, 32, 2)])
+def test_thermometer_code_equals_the_plain_construction(ues: int, limit: int, batch: int,
+                                                        count: int) -> None:
+    # GIVEN random states with empty and full queues, ties and no active UE
+    rng = np.random.default_rng(ues * 1000 + batch)
+    q = rng.integers(0, limit + 1, size=(batch * count, ues)).astype(np.int16)
+    q[0], q[-1] = 0, limit
+    q[1:3] = q[4 % len(q)]
+    p = rng.integers(-1, ues, size=batch * count).astype(np.int8)
+    code = ThermometerCode(ues, limit)
+    # WHEN the batches are prepared twice (the second call reuses the buffers)
+    code.prepare(q[::-1].copy(), p[::-1].copy(), batch)
+    got = code.prepare(q, p, batch)
+    # THEN they equal the plain construction exactly
+    for mine, ref in zip(got, _reference_segments(q, p, batch, limit), strict=True):
+        assert np.array_equal(mine.numpy(), ref)
+
+
+def test_table_logits_equal_the_dense_layer_on_paper_sized_codes() -> None:
+    # GIVEN a network on the thermometer code of 5 UEs x 200 packets and random states
+    ues, limit = 5, 200
+    rng = np.random.default_rng(11)
+    q = rng.integers(0, limit + 1, size=(300, ues)).astype(np.int16)
+    p = rng.integers(-1, ues, size=300).astype(np.int8)
+    gen = torch.Generator().manual_seed(2)
+    net = glorot_init_(BcNetwork(NetworkConfig(ues * limit + ues, ues, (12, 7))), gen)
+    layers = [torch.from_numpy(np.hstack([w.T, b[:, None]])) for w, b in net.numpy_layers()]
+    # WHEN the logits are computed as table lookups, in blocks smaller than the data
+    got = table_logits(layers, ues, limit, q, p, rows=128)
+    # THEN they are the dense network's on the built code, to float rounding
+    spec = feature_spec("full", ues, limit)
+    x = torch.from_numpy(Featurizer(spec, queue_limit=limit, sector_count=36).encode(q, p))
+    with torch.no_grad():
+        assert torch.allclose(got, net(x), atol=1e-5)
+    with pytest.raises(ValueError, match="thermometer code"):
+        table_logits(layers, ues, limit - 1, q, p)

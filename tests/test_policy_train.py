@@ -14,6 +14,8 @@ from unvail_model import PAPER
 from unvail_model.samples import Samples, expert_samples, save_samples
 from unvail_policy import PolicyError
 from unvail_policy._fastmlp import FlatMlp, scripted_chunk, train_chunk
+from unvail_policy.checkpoint import TrainedModel
+from unvail_policy.features import feature_spec
 from unvail_policy.network import BcNetwork, NetworkConfig, glorot_init_
 from unvail_policy.train import (
     HISTORY_COLUMNS,
@@ -90,6 +92,35 @@ def test_short_training_learns_above_chance(data: tuple[Samples, Samples]) -> No
     assert conf.shape == (5, 5) and conf.sum() == len(test_set)
     again = evaluate_samples(result.model, test_set)
     assert again.accuracy == result.metrics["test"].accuracy
+
+
+def test_full_evaluation_uses_table_lookups_equal_to_the_dense_code(
+        data: tuple[Samples, Samples]) -> None:
+    # GIVEN a full-features learner (Glorot weights, random biases) and expert samples
+    samples = data[1]
+    spec = feature_spec("full", samples.ue_count, samples.queue_limit)
+    net = glorot_init_(BcNetwork(NetworkConfig(spec.dim, spec.ue_count)),
+                       torch.Generator().manual_seed(5))
+    gen = torch.Generator().manual_seed(6)
+    with torch.no_grad():
+        for name, param in net.named_parameters():
+            if name.endswith("bias"):
+                param.uniform_(-0.5, 0.5, generator=gen)
+    model = TrainedModel(network=net, features=spec, queue_limit=samples.queue_limit,
+                         sector_count=samples.sector_count)
+    # WHEN it is evaluated (table lookups, no thermometer code built)
+    result = evaluate_samples(model, samples)
+    # THEN loss, accuracy and confusion are those of the dense network on the built code
+    x = torch.from_numpy(model.featurizer().encode(samples.queue_lengths, samples.active_ue))
+    y = torch.from_numpy(samples.ue.astype(np.int64))
+    with torch.no_grad():
+        z = net(x)
+    assert result.loss == pytest.approx(float(torch.nn.functional.cross_entropy(z, y)),
+                                        rel=1e-5)
+    pred = z.argmax(1)
+    assert result.accuracy == float((pred == y).double().mean())
+    assert np.array_equal(result.confusion.ravel(),
+                          np.bincount((y * 5 + pred).numpy(), minlength=25))
 
 
 def test_training_is_reproducible(data: tuple[Samples, Samples]) -> None:

@@ -36,7 +36,20 @@ in every sample of the batch; rows above the batch's longest queue get an exact 
 cumulative-sum table measured slower than even the dense product: ``torch.cumsum`` is a scalar
 loop, and the backward pass needs a reverse cumulative sum as well. The layer's weights are
 stored transposed, ``(in + 1, out)``, so segments are rows; ``A[0]`` is then a strided view
-with ``nn.Linear``'s layout, and the checkpoint does not change.
+with ``nn.Linear``'s layout, and the checkpoint does not change. ``ThermometerCode.prepare``
+builds the segments of a whole chunk of steps at once, outside the scripted loop (vectorised
+numpy and torch ops, where inside the loop it would add about ten ops to every step).
+Evaluation never builds the code either: ``table_logits`` sums one row of each UE's
+cumulative-sum table per state (in float64, rounded once, as ``BcPolicy`` does), so it differs
+from the dense product on the code only in float rounding.
+
+What ``full`` still pays over ``paper`` per step, and why it stays: Adam updates 40 x 1 006
+first-layer weights instead of 40 x 6 (an element-wise update; skipping the rows whose
+gradient is zero would change the moments), and the first layer's four ops (segment sums,
+the two small products, the gradient's copy to the rows), each reading or writing the
+160 KB layer. Splitting Adam into a call per layer group (so that each group is updated while
+its gradient is in cache), smaller chunks for ``prepare`` and other orders of the parameter
+blocks gave the same weights but no faster step.
 
 TorchScript and the fused Adam kernel are private or deprecated API of torch; they live in
 ``torch_compat``. Engines: ``"torchscript"`` (scripted loop, fused kernel), ``"eager"`` (the same
@@ -57,7 +70,7 @@ from . import torch_compat
 from .torch_compat import fused_adam_
 
 __all__ = ["FlatMlp", "ThermometerCode", "ENGINES", "train_chunk", "thermometer_chunk",
-           "scripted_chunk"]
+           "scripted_chunk", "table_logits"]
 
 ENGINES = ("auto", "torchscript", "eager", "public")
 
@@ -228,13 +241,15 @@ class ThermometerCode:
             ue_starts[:, :, 0] = np.arange(n) * limit
             code = torch.zeros(count, self.slots(batch), batch)
             code[:, base + n] = 1.0                            # the bias's row of ones
-            code_np = code.numpy()
+            queue_f = torch.empty(count, n, batch)             # the batch's queue lengths
+            ranked_f = torch.empty(count, n, batch)            # sorted per UE
             self._buffers[key] = [
                 seg, starts, code, seg[:, :n * limit].view(count, n, limit), ue_starts[:, :, 1:],
-                code_np[:, :base].reshape(count, n, batch + 1, batch)[:, :, :batch],
-                code_np[:, base:base + n],
+                code[:, :base].view(count, n, batch + 1, batch)[:, :, :batch],
+                code[:, base:base + n],
                 torch.arange(count * n).view(count, n, 1) * (limit + 1),
-                torch.arange(n).view(1, n, 1) * (batch + 1)]
+                torch.arange(n).view(1, n, 1) * (batch + 1),
+                queue_f, ranked_f, torch.arange(n, dtype=torch.float32).view(1, n, 1)]
         return self._buffers[key]
 
     def prepare(self, queue_lengths: np.ndarray, active_ue: np.ndarray, batch: int
@@ -250,18 +265,20 @@ class ThermometerCode:
         count = m // b
         if q.ndim != 2 or q.shape[1] != n or count * b != m or count == 0:
             raise ValueError(f"queue lengths of shape {q.shape}: expected (k * {b}, {n})")
-        seg, starts, code, ue_seg, ue_starts, ue_code, active_code, bins0, seg0 = \
-            self._buffer(count, b)
+        (seg, starts, code, ue_seg, ue_starts, ue_code, active_code, bins0, seg0, queue_f,
+         ranked_f, ue_ids) = self._buffer(count, b)
         qb = np.ascontiguousarray(np.clip(q, 0, limit).astype(np.int16, copy=False)
                                   .reshape(count, b, n).transpose(0, 2, 1))   # (count, N, b)
         ranked = np.sort(qb, axis=2)
         # segment k < b of UE i: is q_i of the sample at least the k-th shortest queue
-        np.greater_equal(qb[:, :, None, :], ranked[:, :, :, None], out=ue_code,
-                         casting="unsafe")
+        # (compared as float32 in torch, cheaper than numpy's cast of bool to float32)
+        np.copyto(queue_f.numpy(), qb, casting="unsafe")
+        np.copyto(ranked_f.numpy(), ranked, casting="unsafe")
+        torch.ge(queue_f[:, :, None, :], ranked_f[:, :, :, None], out=ue_code)
         # segment k >= 1 of UE i starts at row j = (k-1)-th shortest queue + 1
         np.add(ranked, (np.arange(n) * limit).reshape(1, n, 1), out=ue_starts)
-        np.equal(np.asarray(active_ue).reshape(count, 1, b), np.arange(n).reshape(1, n, 1),
-                 out=active_code, casting="unsafe")
+        torch.eq(torch.from_numpy(np.asarray(active_ue).reshape(count, 1, b)), ue_ids,
+                 out=active_code)
         # segment of row (i, j): i * (b + 1) + how many of the batch's q_i are below j
         below = torch.bincount((torch.from_numpy(qb) + bins0).view(-1),
                                minlength=count * n * (limit + 1)).view(count, n, limit + 1)
@@ -431,49 +448,68 @@ class FlatMlp:
                 self._public.step(lr0 / (1.0 + decay * (iteration + k)))
             return count
 
-    def _upper_logits(self, h: torch.Tensor) -> torch.Tensor:
-        last = len(self.A) - 1
-        for j in range(1, last + 1):
-            a = self.A[j]
-            h = torch.addmm(a[:, -1], h, a[:, :-1].t())
-            if j < last:
-                h.relu_()
-        return h
-
     @torch.no_grad()
     def logits(self, x: torch.Tensor, rows: int = 16_384) -> torch.Tensor:
         """Logits of ``x`` ``(n, in)`` with the current weights, in blocks of ``rows``."""
         out = torch.empty(x.shape[0], self.sizes[-1])
         a = self.A[0]
         for s in range(0, x.shape[0], rows):
-            out[s:s + rows] = self._upper_logits(
-                torch.addmm(a[:, -1], x[s:s + rows], a[:, :-1].t()).relu_())
+            out[s:s + rows] = _upper_logits(
+                self.A, torch.addmm(a[:, -1], x[s:s + rows], a[:, :-1].t()).relu_())
         return out
 
-    @torch.no_grad()
     def state_logits(self, queue_lengths: np.ndarray, active_ue: np.ndarray,
                      rows: int = 16_384) -> torch.Tensor:
-        """Logits of the states with the thermometer-coded first layer as table lookups (the
-        cumulative sums of each UE's columns, summed in float64 and rounded once, as
-        ``BcPolicy`` does), in blocks of ``rows``."""
+        """Logits of the states with the thermometer-coded first layer as table lookups
+        (``table_logits``), in blocks of ``rows``."""
         if self.code is None:
             raise RuntimeError("state_logits needs FlatMlp(..., thermometer=(ue_count, limit))")
-        n, limit = self.code.ue_count, self.code.queue_limit
-        w = self.A[0].t().double()   # (in + 1, out)
-        table = torch.zeros(n, limit + 1, w.shape[1], dtype=torch.float64)
-        torch.cumsum(w[:n * limit].reshape(n, limit, -1), 1, out=table[:, 1:])
-        active = torch.cat([w[n * limit:n * limit + n], torch.zeros(1, w.shape[1],
-                                                                    dtype=torch.float64)])
-        active += w[-1]
-        table32, active32 = table.reshape(n * (limit + 1), -1).float(), active.float()
-        offsets = torch.arange(n) * (limit + 1)
-        q_all = torch.from_numpy(np.clip(np.asarray(queue_lengths), 0, limit).astype(np.int64))
-        p_all = torch.from_numpy(np.asarray(active_ue).astype(np.int64))
-        out = torch.empty(len(q_all), self.sizes[-1])
-        for s in range(0, len(q_all), rows):
-            q, p = q_all[s:s + rows], p_all[s:s + rows]
-            h = active32[torch.where(p >= 0, p, n)]
-            for i in range(n):
-                h += table32[offsets[i] + q[:, i]]
-            out[s:s + rows] = self._upper_logits(h.relu_())
-        return out
+        return table_logits(self.A, self.code.ue_count, self.code.queue_limit, queue_lengths,
+                            active_ue, rows)
+
+
+def _upper_logits(A: list[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
+    last = len(A) - 1
+    for j in range(1, last + 1):
+        a = A[j]
+        h = torch.addmm(a[:, -1], h, a[:, :-1].t())
+        if j < last:
+            h.relu_()
+    return h
+
+
+@torch.no_grad()
+def table_logits(A: list[torch.Tensor], ue_count: int, queue_limit: int,
+                 queue_lengths: np.ndarray, active_ue: np.ndarray,
+                 rows: int = 16_384) -> torch.Tensor:
+    """Logits of the states (``queue_lengths`` ``(n, ue_count)``, ``active_ue`` ``(n,)``, -1
+    for none) of the network whose layers are ``A`` (``A[j]`` ``(out, in + 1)``, the bias
+    last, as ``FlatMlp.A``) on the ``full`` features' thermometer code, without building the
+    code: the first layer is a sum of table rows (the cumulative sums of each UE's columns,
+    summed in float64 and rounded once, as ``BcPolicy`` does), in blocks of ``rows`` states.
+
+    It differs from the dense layer on the built code only in float rounding (the dense
+    product sums up to ``queue_limit`` float32 terms per UE).
+    """
+    n, limit = int(ue_count), int(queue_limit)
+    w = A[0].t().double()   # (in + 1, out)
+    if w.shape[0] != n * limit + n + 1:
+        raise ValueError(f"a first layer of {w.shape[0] - 1} inputs is not the thermometer "
+                         f"code of {n} UEs x {limit} packets")
+    table = torch.zeros(n, limit + 1, w.shape[1], dtype=torch.float64)
+    torch.cumsum(w[:n * limit].reshape(n, limit, -1), 1, out=table[:, 1:])
+    active = torch.cat([w[n * limit:n * limit + n], torch.zeros(1, w.shape[1],
+                                                                dtype=torch.float64)])
+    active += w[-1]
+    table32, active32 = table.reshape(n * (limit + 1), -1).float(), active.float()
+    offsets = torch.arange(n) * (limit + 1)
+    q_all = torch.from_numpy(np.clip(np.asarray(queue_lengths), 0, limit).astype(np.int64))
+    p_all = torch.from_numpy(np.asarray(active_ue).astype(np.int64))
+    out = torch.empty(len(q_all), A[-1].shape[0])
+    for s in range(0, len(q_all), rows):
+        q, p = q_all[s:s + rows], p_all[s:s + rows]
+        h = active32[torch.where(p >= 0, p, n)]
+        for i in range(n):
+            h += table32[offsets[i] + q[:, i]]
+        out[s:s + rows] = _upper_logits(A, h.relu_())
+    return out

@@ -23,10 +23,12 @@ Details settled here:
 - Speed: the loop is ``_fastmlp`` (one flat parameter tensor, hand-written backward, fused
   Adam, TorchScript) on one intra-op thread, which measured fastest for batches of 32 (see
   that module). With ``full`` it trains the first layer on the queue lengths, never building
-  the thermometer code (``FlatMlp.run_states``; validation uses its table lookups, as
-  ``BcPolicy`` does). Validation and evaluation use the caller's thread count (an entry point may
-  set ``torch.set_num_threads(2)``). Denormal floats are flushed to zero while training (about
-  5 % faster; values below 1e-38 do not matter here) and the default restored afterwards.
+  the thermometer code (``FlatMlp.run_states``); validation, the final metrics and
+  ``evaluate_samples`` compute its first layer as table lookups, as ``BcPolicy`` does
+  (``_fastmlp.table_logits``). Validation and evaluation use the caller's thread count (an
+  entry point may set ``torch.set_num_threads(2)``). Denormal floats are flushed to zero
+  while training (about 5 % faster; values below 1e-38 do not matter here) and the default
+  restored afterwards.
 """
 
 from __future__ import annotations
@@ -36,20 +38,21 @@ import json
 import math
 import platform
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from unvail_model import rng as rngs
 from unvail_model.output import write_atomic
 from unvail_model.samples import Samples, concat_samples, load_samples
 
-from ._fastmlp import FlatMlp
+from ._fastmlp import FlatMlp, table_logits
 from .checkpoint import TrainedModel, save_checkpoint
 from .errors import PolicyError
 from .features import FEATURE_SETS, Featurizer, feature_spec
@@ -174,14 +177,31 @@ def _encoded_logits(forward: Any, featurizer: Featurizer, queue_lengths: np.ndar
     return out
 
 
+@torch.no_grad()
+def _model_logits(model: TrainedModel, queue_lengths: np.ndarray,
+                  active_ue: np.ndarray) -> torch.Tensor:
+    """``model``'s logits on the states; ``full`` as table lookups (``table_logits``: the
+    thermometer code is never built), ``paper`` on its features."""
+    if model.features.name == "full":
+        linears = cast("Iterable[nn.Linear]", model.network.layers)
+        layers = [torch.cat([layer.weight, layer.bias[:, None]], 1) for layer in linears]
+        return table_logits(layers, model.ue_count, model.features.queue_limit, queue_lengths,
+                            active_ue)
+    model.network.eval()
+    return _encoded_logits(model.network, model.featurizer(), queue_lengths, active_ue,
+                           model.ue_count)
+
+
 def evaluate_samples(model: TrainedModel, samples: Samples) -> EvalResult:
-    """Accuracy, loss and confusion matrix of ``model`` on ``samples`` (expert labels)."""
+    """Accuracy, loss and confusion matrix of ``model`` on ``samples`` (expert labels).
+
+    With ``full`` the first layer is a sum of table rows, as ``BcPolicy`` computes it; it can
+    differ from the dense layer on the built code in the last float32 bits, so a decision can
+    differ only at an exact near-tie of two logits."""
     if samples.ue_count != model.ue_count:
         raise PolicyError(f"the model chooses among {model.ue_count} UEs; the data set has "
                           f"{samples.ue_count}")
-    model.network.eval()
-    logits = _encoded_logits(model.network, model.featurizer(), samples.queue_lengths,
-                             samples.active_ue, model.ue_count)
+    logits = _model_logits(model, samples.queue_lengths, samples.active_ue)
     return _metrics(logits, torch.from_numpy(samples.ue.astype(np.int64)), model.ue_count)
 
 
@@ -327,11 +347,8 @@ def train(train_samples: Samples, *, config: TrainConfig | None = None,
         model = TrainedModel(network=network, features=spec,
                              queue_limit=train_samples.queue_limit,
                              sector_count=train_samples.sector_count, provenance=prov)
-        metrics = {
-            "train": _metrics(_encoded_logits(network, featurizer, q_tr, p_tr, classes), y_tr,
-                              classes),
-            "validation": _metrics(_encoded_logits(network, featurizer, q_val, p_val, classes),
-                                   y_val, classes)}
+        metrics = {"train": _metrics(_model_logits(model, q_tr, p_tr), y_tr, classes),
+                   "validation": _metrics(_model_logits(model, q_val, p_val), y_val, classes)}
         if test_samples is not None:
             metrics["test"] = evaluate_samples(model, test_samples)
     finally:
