@@ -3,6 +3,7 @@ steps -> closed loop in the graph -> report; and the output-folder rules of demo
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 from pathlib import Path
@@ -10,6 +11,8 @@ from pathlib import Path
 import pytest
 
 from unvail.cli import main
+from unvail.commands.demo import pipeline_config
+from unvail.commands.reproduce import add_arguments
 from unvail.experiments.grid_steps import GridError, GridPlan
 from unvail.experiments.pipeline import (
     DEMO,
@@ -112,6 +115,16 @@ def test_pipeline_configs() -> None:
         GridPlan(sweep_seeds=0)
     with pytest.raises(GridError, match="load range"):
         GridPlan(load=(1.5, 0.5))
+    # AND the command line maps onto it: --no-grid drops both, the sweep options change it
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert pipeline_config(parser.parse_args(["--no-grid"]), REPRODUCE).grid is None
+    grid = pipeline_config(parser.parse_args(["--sweep-load", "0.5:1:0.25", "--sweep-seeds",
+                                              "30", "--grid-dagger", "2"]), REPRODUCE).grid
+    assert grid is not None and grid.sweep_loads == (0.5, 0.75, 1.0)
+    assert (grid.sweep_seeds, grid.dagger_rounds, grid.runs) == (30, 2, REPRODUCE.grid.runs)
+    with pytest.raises(GridError, match="sweep_seeds"):
+        pipeline_config(parser.parse_args(["--sweep-seeds", "0"]), REPRODUCE)
 
 
 def test_reproduce_both_feature_sets_direct(tmp_path: Path, tiny_config: Path,

@@ -203,7 +203,8 @@ def print_headline(result: Any) -> None:
               + ", ".join(f"{v:.0f} s on {w} worker(s)" for w, v in idle.items()))
 
 
-def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
+def pipeline_config(args: argparse.Namespace, base: PipelineConfig) -> PipelineConfig:
+    """``base`` with the options given on the command line (``add_pipeline_arguments``)."""
     cfg = base.replace(record_engine=args.engine, eval_engine=args.eval_engine,
                        train_runs=args.train_runs, test_runs=args.test_runs,
                        frames=args.frames, epochs=args.epochs,
@@ -225,6 +226,11 @@ def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
             sweep_permutations=args.sweep_permutations, sweep_seeds=args.sweep_seeds,
             sweep_frames=args.sweep_frames)
         cfg = dataclasses.replace(cfg, grid=grid)
+    return cfg
+
+
+def run_with(args: argparse.Namespace, base: PipelineConfig) -> int:
+    cfg = pipeline_config(args, base)
     config = args.config or default_config()
     out = prepare_out_dir(args.out, default_root=Path("runs") / base.name, force=args.force)
     print(f"unvail {base.name}: {cfg.describe()}")
