@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 from unvail_model.errors import UnvailError
 from unvail_model.output import write_json_atomic
 
+from ..report.report import PAPER_RESULTS
 from .steps import Ref, Step
 from .sweep_cells import CellResult, CellTask, PolicySpec
 
@@ -40,8 +41,8 @@ __all__ = ["GridPlan", "GridError", "plan_grid_steps", "sweep_spec", "grid_secti
 GENERALIST = "model_generalist"
 SWEEP = "sweep"
 
-#: The paper's one number for changed rates (offline accuracy, ``report.PAPER_RESULTS``).
-PAPER_CHANGED_RATES = 0.7944
+#: The paper's one number for changed rates (offline accuracy).
+PAPER_CHANGED_RATES: float = PAPER_RESULTS["changed_rates"]["accuracy"]
 
 
 class GridError(UnvailError):
@@ -166,7 +167,8 @@ def _sweep_tables_step(spec: SweepSpec, out_dir: Path,
     write_sweep_report(out)
     learners = [p.label for p in spec.policies if p.name == "bc"]
     write_learner_curve(out, learners, reference=(
-        PAPER_CHANGED_RATES, "the paper: 79.44 % (offline accuracy, two changed rate vectors)"))
+        PAPER_CHANGED_RATES, f"the paper: {100 * PAPER_CHANGED_RATES:.2f} % (offline accuracy, "
+        "two changed rate vectors)"))
     return grid_summary(out)
 
 
