@@ -163,7 +163,7 @@ def test_reproduce_both_feature_sets_direct(tmp_path: Path, tiny_config: Path,
     assert "## Across loads" in report and "sweep/figures/agreement_learners.png" in report
     grid = json.loads((out / "pipeline.json").read_text())["grid"]
     assert set(grid["sweep"]["learners"]) == {"full", "paper", "generalist"}
-    assert grid["generalist"]["demonstrations"] == 2 * 100
+    assert grid["generalist"]["demonstrations"] == 2 * REPRODUCE.grid.frames * 100
     # AND 'unvail sweep' with the same settings on that folder reuses every cell
     before = (out / "sweep" / "results.csv").read_bytes()
     policies = ",".join(["expert"] + [f"{p}=bc:{out / ('model_' + p)}"
