@@ -28,9 +28,11 @@ from unvail_model.output import write_json_atomic
 
 from ..report.report import PAPER_RESULTS
 from .steps import Ref, Step
-from .sweep_cells import CellResult, CellTask, PolicySpec
+from .sweep_cells import CellResult, CellTask, PolicySpec, RatesVector
 
 if TYPE_CHECKING:
+    from unvail_model.config import ScenarioConfig
+
     from .pipeline import PipelineConfig
     from .sweep import SweepSpec
 
@@ -115,18 +117,12 @@ class GridPlan:
 # -- the steps (module-level functions: worker processes receive them by reference) ---------
 def _generalist_step(config_file: Path, out_dir: Path, cfg: PipelineConfig,
                      progress: bool) -> dict[str, Any]:
-    from unvail_model.config import scenario_from_file
-
     from .generalist import ScenarioDistribution, train_generalist
     from .steps import step_log
-    from .sweep_cells import new_rates_vectors, rate_vectors
 
     plan = _plan(cfg)
-    base = scenario_from_file(config_file)
-    if cfg.scenario_seed is not None:
-        base = base.replace(seed=cfg.scenario_seed)
-    extra = new_rates_vectors(Path(config_file)) if cfg.new_rates else []
-    dist = ScenarioDistribution(base, tuple(rate_vectors(base, 0, extra=extra)), *plan.load)
+    base, vectors = _scenario_and_vectors(cfg, config_file, permutations=0)
+    dist = ScenarioDistribution(base, vectors, *plan.load)
     return train_generalist(
         dist, out_dir, train_runs=plan.runs, frames=plan.frames, test_runs=cfg.test_runs,
         epochs=cfg.epochs, batch_size=cfg.batch_size, seed=cfg.seed,
@@ -172,6 +168,22 @@ def _sweep_tables_step(spec: SweepSpec, out_dir: Path,
     return grid_summary(out)
 
 
+def _scenario_and_vectors(cfg: PipelineConfig, config_file: Path, *, permutations: int
+                          ) -> tuple[ScenarioConfig, tuple[RatesVector, ...]]:
+    """The pipeline's scenario (with its scenario seed) and rates vectors: the configured
+    rates, ``permutations`` reassignments of them and, unless ``new_rates`` is off, the
+    new-rates vectors next to ``config_file``."""
+    from unvail_model.config import scenario_from_file
+
+    from .sweep_cells import new_rates_vectors, rate_vectors
+
+    base = scenario_from_file(config_file)
+    if cfg.scenario_seed is not None:
+        base = base.replace(seed=cfg.scenario_seed)
+    extra = new_rates_vectors(Path(config_file)) if cfg.new_rates else []
+    return base, tuple(rate_vectors(base, permutations, extra=extra))
+
+
 def _plan(cfg: PipelineConfig) -> GridPlan:
     if cfg.grid is None:
         raise GridError("this pipeline has no grid steps (grid = None)")
@@ -181,25 +193,18 @@ def _plan(cfg: PipelineConfig) -> GridPlan:
 def sweep_spec(cfg: PipelineConfig, out: Path, config_file: Path) -> SweepSpec:
     """The pipeline's sweep: the expert, each paper-rates learner (``model_<features>``) and
     the generalist, labelled by their folder's meaning, on every cell of the plan."""
-    from unvail_model.config import scenario_from_file
-
     from .sweep import SweepSpec
-    from .sweep_cells import new_rates_vectors, rate_vectors
 
     plan = _plan(cfg)
-    base = scenario_from_file(config_file)
-    if cfg.scenario_seed is not None:
-        base = base.replace(seed=cfg.scenario_seed)
-    extra = new_rates_vectors(Path(config_file)) if cfg.new_rates else []
+    base, vectors = _scenario_and_vectors(cfg, config_file,
+                                          permutations=plan.sweep_permutations)
     policies = [PolicySpec(label="expert", name="expert")]
     policies += [PolicySpec(label=f, name="bc", model_path=str(out / f"model_{f}"))
                  for f in cfg.features]
     policies.append(PolicySpec(label="generalist", name="bc",
                                model_path=str(out / GENERALIST)))
-    return SweepSpec(scenario=base,
-                     vectors=tuple(rate_vectors(base, plan.sweep_permutations, extra=extra)),
-                     loads=plan.sweep_loads, policies=tuple(policies),
-                     runs=tuple(range(cfg.eval_first_run, cfg.eval_first_run + plan.sweep_seeds)),
+    return SweepSpec(scenario=base, vectors=vectors, loads=plan.sweep_loads,
+                     policies=tuple(policies), runs=tuple(range(cfg.eval_first_run, cfg.eval_first_run + plan.sweep_seeds)),
                      frames=plan.sweep_frames, engine="direct", config_file=str(config_file))
 
 
@@ -243,39 +248,16 @@ def plan_grid_steps(cfg: PipelineConfig, out: Path, config_file: Path, events_pe
 # -- the report ------------------------------------------------------------------------------
 def grid_summary(sweep_dir: Path) -> dict[str, Any]:
     """Per learner of the sweep in ``sweep_dir``: the closed-loop agreement per cell (mean and
-    95 % interval), its lowest cell, and the cells meeting issue 12's targets."""
-    from .sweep_report import TARGETS, read_sweep
+    95 % interval), its lowest cell, and the cells meeting issue 12's targets
+    (``sweep_report.learner_targets``)."""
+    from .sweep_report import learner_targets, read_sweep
 
     manifest, rows = read_sweep(sweep_dir)
-    policies = manifest["settings"]["policies"]
-    learners = [p["label"] for p in policies if p["name"] == "bc"]
-    lim = TARGETS["relative"]
-    out: dict[str, Any] = {"cells": len(manifest["cells"]),
-                           "runs": len(manifest["settings"]["runs"]),
-                           "frames": manifest["settings"]["frames"], "learners": {}}
-    for pol in learners:
-        mine = [r for r in rows if r["policy"] == pol]
-        ag = [r for r in mine if r["metric"] == "agreement"]
-        cells = [{"rates": r["rates"], "load": r["load"], "agreement": r["mean"],
-                  "ci_low": r["ci_low"], "ci_high": r["ci_high"]} for r in ag]
-
-        def inside(metric: str, mine: list[dict[str, Any]] = mine) -> int:
-            return sum(1 for r in mine if r["metric"] == metric
-                       and -lim <= r["relative_ci_low"] and r["relative_ci_high"] <= lim)
-
-        def point(metric: str, mine: list[dict[str, Any]] = mine) -> int:
-            return sum(1 for r in mine if r["metric"] == metric
-                       and abs(r["relative_difference"]) <= lim)
-
-        worst = min(cells, key=lambda c: c["agreement"]) if cells else None
-        out["learners"][pol] = {
-            "cells": cells, "lowest": worst,
-            "agreement_99_point": sum(1 for c in cells if c["agreement"] >= TARGETS["agreement"]),
-            "agreement_99_ci": sum(1 for c in cells if c["ci_low"] >= TARGETS["agreement"]),
-            "dropped_2pct_point": point("dropped"), "dropped_2pct_ci": inside("dropped"),
-            "edt_median_2pct_point": point("edt_median"),
-            "edt_median_2pct_ci": inside("edt_median")}
-    return out
+    settings = manifest["settings"]
+    return {"cells": len(manifest["cells"]), "runs": len(settings["runs"]),
+            "frames": settings["frames"],
+            "learners": {p["label"]: learner_targets(rows, p["label"])
+                         for p in settings["policies"] if p["name"] == "bc"}}
 
 
 def grid_section(out: Path, summary: dict[str, Any] | None,

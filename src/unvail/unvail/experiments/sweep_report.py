@@ -22,7 +22,7 @@ from unvail_model.output import write_atomic
 from .sweep_cells import SUMMARY_METRICS, SweepError, _parse
 
 __all__ = ["POLICY_DESCRIPTIONS", "FIGURE_METRICS", "TARGETS", "write_sweep_report",
-           "write_learner_curve", "read_sweep"]
+           "write_learner_curve", "read_sweep", "learner_targets"]
 
 #: What each policy does, for the report (``make_policy`` names).
 POLICY_DESCRIPTIONS: dict[str, str] = {
@@ -290,6 +290,28 @@ def _against_expert(rows: list[dict[str, Any]], vectors: Sequence[str], loads: S
     return lines
 
 
+def learner_targets(rows: list[dict[str, Any]], policy: str) -> dict[str, Any]:
+    """``policy``'s cells against ``TARGETS`` in the ``summary.csv`` rows: its agreement per
+    cell, its lowest cell, and how many cells meet each target by the mean (``*_point``) and
+    by the whole 95 % interval (``*_ci``)."""
+    lim, mine = TARGETS["relative"], [r for r in rows if r["policy"] == policy]
+    ag = [r for r in mine if r["metric"] == "agreement"]
+    cells = [{"rates": r["rates"], "load": r["load"], "agreement": r["mean"],
+              "ci_low": r["ci_low"], "ci_high": r["ci_high"]} for r in ag]
+    out: dict[str, Any] = {
+        "cells": cells, "lowest": min(cells, key=lambda c: c["agreement"]) if cells else None,
+        "agreement_99_point": sum(1 for c in cells if c["agreement"] >= TARGETS["agreement"]),
+        "agreement_99_ci": sum(1 for c in cells if not math.isnan(c["ci_low"])
+                               and c["ci_low"] >= TARGETS["agreement"])}
+    for metric, key in (("dropped", "dropped_2pct"), ("edt_median", "edt_median_2pct")):
+        rs = [r for r in mine if r["metric"] == metric]
+        out[f"{key}_point"] = sum(1 for r in rs if not math.isnan(r["relative_difference"])
+                                  and abs(r["relative_difference"]) <= lim)
+        out[f"{key}_ci"] = sum(1 for r in rs if not math.isnan(r["relative_ci_low"])
+                               and -lim <= r["relative_ci_low"] and r["relative_ci_high"] <= lim)
+    return out
+
+
 def _targets(rows: list[dict[str, Any]], policies: Sequence[str],
              names: dict[str, str]) -> list[str]:
     learners = [p for p in policies if names[p] == "bc"]
@@ -304,28 +326,13 @@ def _targets(rows: list[dict[str, Any]], policies: Sequence[str],
              "±2 % point / CI | median EDT ±2 % point / CI | worst cell (agreement) |",
              "|---|---|---|---|---|---|---|"]
     for pol in learners:
-        ag = [r for r in rows if r["policy"] == pol and r["metric"] == "agreement"]
-        dr = [r for r in rows if r["policy"] == pol and r["metric"] == "dropped"]
-        ed = [r for r in rows if r["policy"] == pol and r["metric"] == "edt_median"]
-
-        def within(rs: list[dict[str, Any]]) -> tuple[int, int]:
-            lim = TARGETS["relative"]
-            pt = sum(1 for r in rs if not math.isnan(r["relative_difference"])
-                     and abs(r["relative_difference"]) <= lim)
-            ci = sum(1 for r in rs if not math.isnan(r["relative_ci_low"])
-                     and -lim <= r["relative_ci_low"] and r["relative_ci_high"] <= lim)
-            return pt, ci
-
-        a_pt = sum(1 for r in ag if r["mean"] >= TARGETS["agreement"])
-        a_ci = sum(1 for r in ag if not math.isnan(r["ci_low"])
-                   and r["ci_low"] >= TARGETS["agreement"])
-        worst = min(ag, key=lambda r: r["mean"]) if ag else None
-        d_pt, d_ci = within(dr)
-        e_pt, e_ci = within(ed)
-        n = len(ag)
-        lines.append(f"| {pol} | {n} | {a_pt} / {a_ci} | "
-                     + (f"{100 * worst['mean']:.2f} %" if worst else "–")
-                     + f" | {d_pt} / {d_ci} | {e_pt} / {e_ci} | "
+        t = learner_targets(rows, pol)
+        worst = t["lowest"]
+        lines.append(f"| {pol} | {len(t['cells'])} | {t['agreement_99_point']} / "
+                     f"{t['agreement_99_ci']} | "
+                     + (f"{100 * worst['agreement']:.2f} %" if worst else "–")
+                     + f" | {t['dropped_2pct_point']} / {t['dropped_2pct_ci']} | "
+                     f"{t['edt_median_2pct_point']} / {t['edt_median_2pct_ci']} | "
                      + (f"{worst['rates']} × {worst['load']:g}" if worst else "–") + " |")
     lines.append("")
     return lines
