@@ -204,7 +204,8 @@ def sweep_spec(cfg: PipelineConfig, out: Path, config_file: Path) -> SweepSpec:
     policies.append(PolicySpec(label="generalist", name="bc",
                                model_path=str(out / GENERALIST)))
     return SweepSpec(scenario=base, vectors=vectors, loads=plan.sweep_loads,
-                     policies=tuple(policies), runs=tuple(range(cfg.eval_first_run, cfg.eval_first_run + plan.sweep_seeds)),
+                     policies=tuple(policies),
+                     runs=tuple(range(cfg.eval_first_run, cfg.eval_first_run + plan.sweep_seeds)),
                      frames=plan.sweep_frames, engine="direct", config_file=str(config_file))
 
 
