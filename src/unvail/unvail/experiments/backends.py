@@ -13,13 +13,13 @@ are lost, every finished cell has been handed to ``done``) and re-raises Keyboar
 from __future__ import annotations
 
 import multiprocessing
-import os
 import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
+from .steps import THREAD_VARIABLES, available_cpus, single_threaded_children
 from .sweep_cells import CellResult, CellTask, SweepError, run_cell
 
 __all__ = ["BACKENDS", "Backend", "SerialBackend", "LocalBackend", "RayBackend",
@@ -27,8 +27,6 @@ __all__ = ["BACKENDS", "Backend", "SerialBackend", "LocalBackend", "RayBackend",
 
 BACKENDS = ("local", "ray", "serial")
 
-#: Math libraries limited to one thread in each worker: the workers are the parallelism.
-_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 class Backend(Protocol):
@@ -37,14 +35,6 @@ class Backend(Protocol):
     def describe(self) -> str: ...
 
     def run(self, tasks: Sequence[CellTask], done: Callable[[CellResult], None]) -> None: ...
-
-
-def available_cpus() -> int:
-    """The CPUs this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 class SerialBackend:
@@ -87,18 +77,10 @@ class LocalBackend:
         # concurrent.futures rather than multiprocessing.Pool: a Pool whose worker dies (killed,
         # out of memory, a module that fails to import) silently replaces it and waits forever
         # for the lost cell; the executor raises BrokenProcessPool instead.
-        saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
-        os.environ.update({k: "1" for k in _THREAD_VARIABLES})  # inherited by the workers
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker)
-        try:
+        with single_threaded_children():   # inherited by the workers, started on submit
+            pool = ProcessPoolExecutor(workers, initializer=_init_worker,
+                                       mp_context=multiprocessing.get_context("spawn"))
             futures = [pool.submit(run_cell, t) for t in tasks]
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
         try:
             for future in as_completed(futures):
                 done(future.result())
@@ -147,7 +129,7 @@ class RayBackend:
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                       "runtime_env": {"env_vars": {
-                                          k: "1" for k in _THREAD_VARIABLES}}}
+                                          k: "1" for k in THREAD_VARIABLES}}}
             if self.address:
                 kwargs["address"] = self.address
             else:

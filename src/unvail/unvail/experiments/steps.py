@@ -33,7 +33,7 @@ import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any, cast
@@ -41,7 +41,7 @@ from typing import Any, cast
 from unvail_model.errors import UnvailError
 
 __all__ = ["Ref", "Step", "StepResult", "StepError", "run_steps", "ranks", "simulate",
-           "step_log", "available_cpus", "THREAD_VARIABLES"]
+           "step_log", "available_cpus", "THREAD_VARIABLES", "single_threaded_children"]
 
 #: Math libraries limited to one thread in each worker.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -121,6 +121,22 @@ def available_cpus() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def single_threaded_children() -> Iterator[None]:
+    """While inside: ``THREAD_VARIABLES`` set to 1, so that processes started here (pool
+    workers) run their math libraries on one thread; the caller's values are restored."""
+    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    os.environ.update({k: "1" for k in THREAD_VARIABLES})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def step_log(message: str) -> None:
@@ -217,27 +233,23 @@ class _Pool:
 
     def __init__(self, workers: int) -> None:
         ctx = multiprocessing.get_context("spawn")
-        saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
-        os.environ.update({k: "1" for k in THREAD_VARIABLES})  # inherited by the workers
         self.procs: list[Any] = []
         self.conns: list[Connection] = []
         try:
-            for _ in range(workers):
-                mine, theirs = ctx.Pipe()
-                p = ctx.Process(target=_worker, args=(theirs,), name="unvail-step-worker")
-                p.start()
-                theirs.close()
-                self.procs.append(p)
-                self.conns.append(mine)
+            with single_threaded_children():   # the workers inherit one-thread settings
+                self._start(ctx, workers)
         except BaseException:
             self.stop()
             raise
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+
+    def _start(self, ctx: Any, workers: int) -> None:
+        for _ in range(workers):
+            mine, theirs = ctx.Pipe()
+            p = ctx.Process(target=_worker, args=(theirs,), name="unvail-step-worker")
+            p.start()
+            theirs.close()
+            self.procs.append(p)
+            self.conns.append(mine)
 
     def close(self) -> None:
         for c in self.conns:

@@ -1,24 +1,16 @@
 """``unvail sweep``: every policy across a grid of loads and rate assignments, on paired runs.
 
-The grid. A *rates vector* assigns an arrival rate to each UE: the configured one, ``P`` random
-permutations of it (drawn from the scenario seed, so one seed gives one grid), and the
-paper's new-rates vectors (``config/new_rates_1.yaml``, ``new_rates_2.yaml``). A *load*
-scales every rate of a vector. A *cell* is one (rates vector, load): its scenario is the
-configured one with the arrival rates ``load * rates``.
-
-Pairing. In every cell, every policy runs the same run indices (``first_run ..``), and every
-random draw of a run comes from ``unvail_model.rng.stream(seed, run, kind)``, which no policy
-changes: all policies face the same packets and service demands (common random numbers, the
-same across cells too). Differences against the expert are therefore taken run by run.
+The grid (rates vectors x loads = cells) and the pairing of runs across policies and cells
+are described, and built, in ``.sweep_cells``.
 
 A cell is the unit of work of the backends (``unvail.experiments.backends``): it runs every
-policy on every run and returns one row per policy and run (``.sweep_cells``: the grid and
-one cell; ``.stats``: the intervals). Finished cells are stored as they end
-(``cells/<cell>.json``, written atomically); a rerun with the same settings skips them, so
-an interrupted sweep loses at most the cells that were running. The tables are built from the
-stored cells only, in grid order, with floats written exactly (``repr``): the same settings
-give the same ``results.csv`` byte for byte, whatever backend and worker count ran them. Wall
-times, which differ from run to run, go to ``walls.csv``.
+policy on every run and returns one row per policy and run (``.stats``: the intervals).
+Finished cells are stored as they end (``cells/<cell>.json``, written atomically); a rerun
+with the same settings skips them, so an interrupted sweep loses at most the cells that were
+running. The tables are built from the stored cells only, in grid order, with floats written
+exactly (``repr``): the same settings give the same ``results.csv`` byte for byte, whatever
+backend and worker count ran them. Wall times, which differ from run to run, go to
+``walls.csv``.
 
 Outputs in ``--out``: ``sweep.json`` (settings), ``cells/``, ``results.csv`` (one row per
 cell x policy x run), ``walls.csv``, ``summary.csv`` (per cell, policy and metric: the mean
