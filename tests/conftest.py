@@ -94,6 +94,18 @@ def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
     return domain_id
 
 
+
+@pytest.fixture
+def context(ros_domain_id: int) -> Iterator[object]:
+    """A private ``rclpy.Context`` on this test's own ROS domain, shut down at the end."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
 @pytest.fixture(scope="session")
 def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Path:
     """Build src/ with ``colcon build`` once per session; return the install base.

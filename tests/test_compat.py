@@ -10,7 +10,6 @@ import re
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -98,16 +97,6 @@ class _nothing:
     def __exit__(self, *exc: object) -> None:
         return None
 
-
-@pytest.fixture
-def context(ros_domain_id: int) -> Iterator[object]:
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.mark.parametrize("fallback", [False, True], ids=["take_message", "spin"])

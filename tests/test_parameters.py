@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import os
 import subprocess
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -139,16 +139,6 @@ def test_emulate_refuses_a_typo_in_the_file_and_in_p(
 
 
 # -- the nodes --------------------------------------------------------------------------------
-@pytest.fixture
-def context(ros_domain_id: int) -> Iterator[object]:
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
 
 @pytest.mark.ros
 def test_node_parameter_table_is_what_the_nodes_declare(context: object, tmp_path: Path) -> None:

@@ -4,8 +4,6 @@ the times it publishes itself."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 
 from unvail_ros import topics
@@ -21,16 +19,6 @@ from unvail_ros.sim_time import (
 
 pytestmark = pytest.mark.ros
 
-
-@pytest.fixture
-def context(ros_domain_id: int) -> Iterator[object]:
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _node(context: object, name: str, sim: bool = True) -> object:

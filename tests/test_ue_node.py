@@ -4,8 +4,6 @@ have changed, so that event's grant may in principle reach the UE before its pol
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 
 from unvail_ros import topics
@@ -13,16 +11,6 @@ from unvail_ros.codec import RecordCodec
 
 pytestmark = pytest.mark.ros
 
-
-@pytest.fixture
-def context(ros_domain_id: int) -> Iterator[object]:
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _ue(context: object, sent: list[tuple[str, bytes]]) -> object:
