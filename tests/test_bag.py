@@ -84,7 +84,8 @@ def test_graph_and_direct_bags_are_byte_identical(tmp_path: Path, ros_domain_id:
     for (ns, data), rec in zip(g[topics.X2], direct.trace, strict=True):
         v = codec.decode(data)
         assert ns == ros_time_ns(rec.run, rec.time, run_span(cfg))
-        assert tuple(int(x) for x in v[5:5 + n]) == rec.queue_lengths
+        q = codec.record.span("queue_length", n)
+        assert tuple(int(x) for x in v[q]) == rec.queue_lengths
 
 
 def check_polls(seqs: Sequences, cfg: ScenarioConfig, period: int) -> None:
@@ -99,27 +100,30 @@ def check_polls(seqs: Sequences, cfg: ScenarioConfig, period: int) -> None:
     bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS))
     events = [x2.decode(d) for _, d in seqs[topics.X2]]
     relays = [relay.decode(d) for _, d in seqs[topics.RELAY]]
+    X, R, B = x2.record.index, relay.record.index, bsr.record.index
     for i in range(n):
         polls = [poll.decode(d) for _, d in seqs.get(topics.poll_topic(i), [])]
-        reports = {(int(v[0]), int(v[2])): v for v in
+        reports = {(int(v[B("run")]), int(v[B("event")])): v for v in
                    (bsr.decode(d) for _, d in seqs.get(topics.bsr_topic(i), []))}
-        assert [(int(v[0]), int(v[2])) for v in polls] == list(reports)
+        assert [(int(v[0]), int(v[poll.record.index("event")])) for v in polls] == \
+            list(reports)
+        assert all(v[poll.record.index("attempt")] == 1.0 for v in polls)
         polled = set(reports)
         last: tuple[float, ...] | None = None
         expected_queue = 0.0
         for v, r in zip(events, relays, strict=True):
-            run, event, t = int(v[0]), int(v[2]), v[3]
-            if last is not None and int(last[0]) != run:
+            run, event, t = int(v[X("run")]), int(v[X("event")]), v[X("time")]
+            if last is not None and int(last[B("run")]) != run:
                 last = None
             due = (event % epf == 0 or (period > 0 and event % period == 0) or
-                   last is None or last[9] < t)
+                   last is None or last[B("next_arrival")] < t)
             assert ((run, event) in polled) == due, (i, run, event)
             if due:
                 last = reports[(run, event)]
-                expected_queue = last[5]
-                assert last[4] == i and last[3] == t
-            assert v[5 + i] == expected_queue, (i, run, event)
-            if r[4] == i and r[10] == 1.0:
+                expected_queue = last[B("queue_length")]
+                assert last[B("ue")] == i and last[B("time")] == t
+            assert v[X(f"queue_length_{i}")] == expected_queue, (i, run, event)
+            if r[R("ue")] == i and r[R("delivered")] == 1.0:
                 expected_queue -= 1.0
     assert sum(len(seqs.get(topics.poll_topic(i), [])) for i in range(n)) < n * len(events)
 

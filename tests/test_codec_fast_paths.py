@@ -31,7 +31,7 @@ def test_packer_and_unpacker_match_encode_and_decode(ue_count: int) -> None:
 def test_unpacker_rejects_a_message_of_another_size() -> None:
     c = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS))
     with pytest.raises(struct.error):
-        c.unpacker()(c.encode([0, 0, 0, 0.0, 0, 1.0]) + b"\x00" * 8)
+        c.unpacker()(c.encode([0, 1, 0, 0, 0.0, 0, 1.0]) + b"\x00" * 8)
 
 
 def test_unpacker_rejects_fields_out_of_order() -> None:

@@ -465,7 +465,7 @@ def _decisions(bag: Path) -> list[tuple[int, float, int, int, int]]:
         conns = [c for c in reader.connections if c.topic == "/uav/decision"]
         for conn, _, raw in reader.messages(connections=conns):
             d = store.deserialize_cdr(raw, conn.msgtype).data
-            out.append((int(d[2]), float(d[3]), int(d[4]), int(d[5]), int(d[6])))
+            out.append((int(d[3]), float(d[4]), int(d[5]), int(d[6]), int(d[7])))
     return out
 
 

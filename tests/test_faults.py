@@ -190,12 +190,12 @@ def test_ue_killed_and_restarted_run_is_rerun(graph: Graph, undisturbed: bytes,
              graph)
     assert time.monotonic() - killed < 10
     log = graph.bs_log()
-    assert "UE 2" in log and "/ue_2/alive" in log and "run 0 frame" in log
+    assert "UE 2" in log and "/ue_2/alive" in log and "run 0 attempt 1 frame" in log
     # WHEN UE 2 is started again
     graph.start_ue(2)
     # THEN the BS re-runs run 0, finishes both runs and the frames are the undisturbed ones
     assert graph.wait_bs(120) == 0, graph.bs_log()[-3000:]
-    assert "re-running run 0 from its first event" in graph.bs_log()
+    assert "re-running run 0 from its first event as attempt 2" in graph.bs_log()
     assert (graph.out / "frames.csv").read_bytes() == undisturbed
     summary = _summary(graph)
     assert summary["completed"] and summary["failure"] is None

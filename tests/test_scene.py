@@ -322,11 +322,11 @@ def test_bag_scene_matches_the_other_topics(scene_bag: Path) -> None:
             p = markers[("queue", i)].pose.position
             assert (p.x, p.y) == pose[(i, ns)]
         # AND the link ends at the UE the relay of this event names
-        served = int(relays[ns][4])
+        served = int(relays[ns][topics.RELAY_FIELDS.index("ue")])
         end = markers[("link", 0)].points[1]
         assert (end.x, end.y, end.z) == (*pose[(served, ns)], 0.0)
         # AND the battery's status is the relay's battery over the run's initial energy
-        run, battery = int(relays[ns][0]), relays[ns][15]
+        run, battery = int(relays[ns][0]), relays[ns][topics.RELAY_FIELDS.index("battery")]
         initial = make_uav(cfg, run, cfg.ue_sectors).battery
         assert diag.status[-1].values[0].value == f"{100 * battery / initial:.1f}"
     assert {s.name for s in diags[0][1].status} == {f"ue_{i}: queue" for i in range(5)} | {

@@ -15,14 +15,18 @@ Faults (``unvail_bs.faults``, docs/faults.md): a UE, the UAV or a recorder that 
 answering is noticed by DDS liveliness, by a new writer (a restarted node) or after
 ``response_timeout`` wall seconds without progress; the BS logs the node it waited for with run,
 frame and event, holds the graph, and waits up to ``rejoin_timeout`` seconds for the node to
-come back, then re-runs the interrupted run from its first event (its frames equal an
-undisturbed run's; ``frames.csv`` is rewritten without the aborted attempt's rows). ``resume``
+come back, then re-runs the interrupted run from its first event as the run's next attempt
+(every record carries its attempt; the nodes drop records of older ones, so its frames equal
+an undisturbed run's; ``frames.csv`` is rewritten without the aborted attempt's rows). An answer
+that cannot be right at its event (checked against the BS's mirror of the queues and the
+UAV's last relay) is a detected fault, handled the same way. ``resume``
 continues an ``output_dir`` of a BS that was killed after its last completed run.
 
 Exit codes: 0 every run ran (or ended on an empty battery); 2 a parameter is invalid; 3 the
 graph never became ready within ``discovery_timeout``; 4 a node was lost mid-run and did not
 come back within ``rejoin_timeout`` (``summary.json``: ``"failure"`` names it; ``frames.csv``
-keeps every finished frame); 130 stopped by SIGINT/SIGTERM.
+keeps every finished frame); 5 a run got answers that cannot be right (the BS's checks) in
+``max_attempts`` attempts; 130 stopped by SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -50,9 +54,10 @@ from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import CLOCK_QOS, LIVELINESS_QOS, PROTOCOL_QOS, TELEMETRY_QOS
 from unvail_ros.sim_time import ClockSetter
 
-from .faults import EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
+from .faults import EXIT_INCONSISTENT, EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
 
-__all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST"]
+__all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
+           "EXIT_INCONSISTENT"]
 
 
 def _ignore(msg: Any) -> None:
@@ -80,6 +85,8 @@ class BsNode(Node):
                 "wall seconds to wait for a lost node to come back before exiting with code 4")
         declare(self, "resume", False,
                 "continue output_dir after its last completed run (a BS that was killed)")
+        declare(self, "max_attempts", 10,
+                "attempts of one run (1 + re-runs after faults) before the BS gives up")
         self.scenario = s = declare_scenario(self)
         self._span = run_span(s)  # seconds of ROS time per run
         self.n = s.ue_count
@@ -99,6 +106,10 @@ class BsNode(Node):
             if not v > 0:
                 raise ConfigError(f"parameter '{k}' = {v} is invalid: allowed > 0 (wall "
                                   "seconds)")
+        self.max_attempts = int(get(self, "max_attempts"))
+        if self.max_attempts < 1:
+            raise ConfigError(f"parameter 'max_attempts' = {self.max_attempts} is invalid: "
+                              "allowed >= 1")
         out = str(get(self, "output_dir"))
         self.output_dir = out or None
         self.resume = bool(get(self, "resume"))
@@ -118,7 +129,12 @@ class BsNode(Node):
         self.statuses: list[RunStatus] = []
         self.frames: list[FrameMetrics] = []
         self.stop_requested = False
-        self._attempts = 1      # attempt of the current run (1 + re-runs after a lost node)
+        self._attempts = 1      # attempt of the current run (1 + re-runs after faults)
+        #: Answers dropped because they were not the ones awaited: of an older attempt, of
+        #: another event, or repeated (docs/faults.md). Logged at each re-run and at the end.
+        self.stale = {"bsr": 0, "relay": 0}
+        self._stale_logged = 0
+        self._resume_attempt = 0   # a resumed BS: the attempt its predecessor had begun
         self._trace_start = 0   # len(trace) when the current attempt started
         self._restored: list[RunStatus] = []   # the finished runs a resumed BS kept
         self._watch = FaultWatch(self, **timeouts)
@@ -130,8 +146,9 @@ class BsNode(Node):
         self._pack_poll = RecordCodec(topics.Record(topics.poll_topic(0), topics.POLL_FIELDS)
                                       ).packer()
         self._unpack_bsr = RecordCodec(topics.Record(topics.bsr_topic(0), topics.BSR_FIELDS)
-                                       ).unpacker(("run", "event", "queue_length", "dropped",
-                                                   "sector", "next_arrival"))
+                                       ).unpacker(("run", "attempt", "event", "queue_length",
+                                                   "dropped", "generated", "sector",
+                                                   "next_arrival"))
         self._pack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).packer()
         self._unpack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)
                                          ).unpacker()
@@ -160,7 +177,13 @@ class BsNode(Node):
         self._waiting = -1
         self._answered = [True] * n   # whether each UE polled at this event has reported
         self._epf = s.events_per_frame
-        self._index: tuple[int, int, int, float] = (0, 0, 0, 0.0)
+        #: (run, attempt, frame, event, time) of the event in progress
+        self._index: tuple[int, int, int, int, float] = (0, 0, 0, 0, 0.0)
+        # What the last relay of this attempt said (the checks of on_relay): served UE, UAV
+        # sector and battery; ``_last_ue`` None before the attempt's first relay.
+        self._last_ue: float | None = None
+        self._last_sector = 0.0
+        self._last_battery = 0.0
         self._bsr_subs = [
             self.create_subscription(
                 fma, topics.bsr_topic(i), self._make_bsr_cb(i), PROTOCOL_QOS, raw=True,
@@ -289,13 +312,19 @@ class BsNode(Node):
                 if int(r["run"]) in runs] if frames_path.exists() else []
         for status in done:
             status.frames = [r for r in rows if r.run == status.run]
+        begun = summary.get("attempt_begun") or {}
+        if begun.get("run") == self.first_run + len(done):
+            # the run the BS was in when it was killed: its records of those attempts may
+            # still reach a node; this BS re-runs it above them
+            self._resume_attempt = int(begun.get("attempt", 0))
         self._restored = done
         self.statuses = list(done)
         self.frames = list(rows)
         self._run = self.first_run + len(done)
         self.get_logger().info(
             f"resume: {len(done)} finished run(s) kept ({len(rows)} frames); continuing at "
-            f"run {self._run}")
+            f"run {self._run}" + (f", attempt {self._resume_attempt + 1}"
+                                  if self._resume_attempt else ""))
         return rows
 
     def _ask_policy(self) -> None:
@@ -329,12 +358,24 @@ class BsNode(Node):
         s = self.scenario
         if run != self._run:
             self._attempts = 1
+        if self._resume_attempt and run == self._run:
+            # a resumed BS: above every attempt its predecessor may have sent of this run
+            self._attempts = max(self._attempts, self._resume_attempt + 1)
+            self._resume_attempt = 0
         self._run = run
         if self.trace is not None:
             self._trace_start = len(self.trace)
         self._event_clock = EventClock(s, run, s.frames)
         self._metrics = RunMetrics(run, s.packet_length)
         self._ue_dropped[:] = [0.0] * self.n
+        # The mirror of the UEs starts empty: a run starts with empty buffers (every UE is
+        # polled and awaited at event 0, so nothing of the run before is used).
+        self._queue[:] = [0.0] * self.n
+        self._last_ue = None
+        if self._writer is not None:
+            # The attempt is on disk before its first record goes out: a BS that is killed
+            # and resumed continues with a higher one (docs/faults.md).
+            self._write_summary()
         self._publish_event()
 
     # The callbacks below run once or more per event: bound C calls, few attribute lookups.
@@ -343,7 +384,8 @@ class BsNode(Node):
         assert c is not None
         run, event, t = c.run, c.event, c.time
         frame = event // self._epf
-        self._index = (run, frame, event, t)
+        attempt = self._attempts
+        self._index = (run, attempt, frame, event, t)
         ns = ros_time_ns(run, t, self._span)
         self._set_clock(ns)
         self._send_clock(encode_clock(ns))
@@ -368,9 +410,9 @@ class BsNode(Node):
         for i in awaited:
             answered[i] = False
         for i in polled:
-            send[i](pack(run, frame, event, t, i, report_pose))
+            send[i](pack(run, attempt, frame, event, t, i, report_pose))
         if not awaited:  # no buffer can have changed: the X2 information is current
-            self._send_x2(self._pack_x2(run, frame, event, t, self.n, *self._queue,
+            self._send_x2(self._pack_x2(run, attempt, frame, event, t, self.n, *self._queue,
                                         *self._sectors, 0.0))
 
     def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
@@ -378,13 +420,34 @@ class BsNode(Node):
         queue, sectors, next_arrival = self._queue, self._sectors, self._next_arrival
         answered = self._answered
         ue_dropped = self._ue_dropped
+        stale = self.stale
+        limit = float(self.scenario.queue_limit)
+        per_frame = float(self.scenario.packets_per_frame)
 
         def on_bsr(data: bytes) -> None:
-            run_f, event_f, q, dropped, sector, na = unpack(data)
+            run_f, attempt, event_f, q, dropped, generated, sector, na = unpack(data)
             index = self._index
-            if answered[i] or event_f != index[2] or run_f != index[0]:
-                # Not an answer to this event's poll: history a BS started anew gets from
-                # the UE's transient-local writer, or a late report (docs/faults.md).
+            if event_f != index[3] or attempt != index[1] or run_f != index[0]:
+                # Not an answer to this event's poll: of an aborted attempt (late, or history
+                # a process is handed), or late (docs/faults.md).
+                stale["bsr"] += 1
+                return
+            if answered[i]:   # a poll for the position only (not awaited), or repeated
+                return
+            # What an answer of this UE must be, from what the BS knows (the mirror): the
+            # queue only grows between polls (arrivals), and only to the limit, full when it
+            # drops; every frame adds packets_per_frame packets; the sector stays.
+            t = index[4]
+            if q < queue[i] or q > limit or (dropped > 0 and q != limit) or na < t or \
+                    generated != (index[2] + 1) * per_frame or \
+                    (event_f != 0 and sector != sectors[i]):
+                self._inconsistent(
+                    f"ue_{i}", topics.bsr_topic(i),
+                    f"reported queue_length {q:g}, dropped {dropped:g}, generated "
+                    f"{generated:g}, sector {sector:g}, next_arrival {na:g}; the BS expected "
+                    f"a queue of {queue[i]:g}..{limit:g}, generated "
+                    f"{(index[2] + 1) * per_frame:g}, sector {sectors[i]:g}, next_arrival >= "
+                    f"{t:g}")
                 return
             queue[i], sectors[i], next_arrival[i] = q, sector, na
             answered[i] = True
@@ -396,24 +459,46 @@ class BsNode(Node):
         return on_bsr
 
     def on_relay(self, data: bytes) -> None:
-        (run, frame_f, event_f, t, ue, move, active, before, sector, distance, delivered,
-         demand, service, energy, switched, battery) = self._unpack_relay(data)
+        (run, attempt, frame_f, event_f, t, ue, move, active, before, sector, distance,
+         delivered, demand, service, energy, switched, battery) = self._unpack_relay(data)
         index = self._index
-        if self._waiting or event_f != index[2] or run != index[0]:
-            return  # not the answer to this event's X2 (stale or repeated; docs/faults.md)
+        if self._waiting or event_f != index[3] or attempt != index[1] or run != index[0]:
+            # not the answer to this event's X2 (of an aborted attempt, or repeated)
+            self.stale["relay"] += 1
+            return
+        was_delivered = delivered > 0.5
+        # What the relay must be: a packet exactly when the served UE's buffer (the mirror,
+        # exact at the X2) is not empty; the UAV's active UE, sector and battery continue
+        # from its last relay (the battery less this event's energy).
+        k = int(ue)
+        last = self._last_ue
+        if not (0 <= ue < self.n and k == ue) or was_delivered != (self._queue[k] >= 1.0) or \
+                (was_delivered and demand <= 0.0) or (last is not None and (
+                    active != last or before != self._last_sector or
+                    battery != max(0.0, self._last_battery - energy))):
+            self._inconsistent(
+                "uav", topics.RELAY,
+                f"relayed ue {ue:g} (delivered {delivered:g}, service_demand {demand:g}), "
+                f"active_ue {active:g}, uav_sector_before {before:g}, battery {battery!r}, "
+                f"energy {energy!r}; the BS expected a packet iff the buffer of "
+                f"{self._queue[k] if 0 <= k < self.n else 0:g} is not empty, active_ue "
+                f"{last if last is not None else active:g}, uav_sector_before "
+                f"{self._last_sector if last is not None else before:g}, battery "
+                f"{max(0.0, self._last_battery - energy) if last is not None else battery!r}")
+            return
+        self._last_ue, self._last_sector, self._last_battery = ue, sector, battery
         self._waiting = -1
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         frame = int(frame_f)
         dropped = int(self._dropped)
-        was_delivered = delivered > 0.5
         if self.trace is not None:
             self.trace.append(EventRecord(
                 int(run), frame, int(event_f), t, tuple(map(int, self._queue)), int(active),
-                int(before), int(ue), int(move), int(sector), int(distance), was_delivered,
+                int(before), k, int(move), int(sector), int(distance), was_delivered,
                 demand, service, energy, battery, dropped))
         if was_delivered:  # the UE's buffer lost its head packet
-            self._queue[int(ue)] -= 1.0
+            self._queue[k] -= 1.0
         c.advance(service if was_delivered else self._decision_delay)
         closed = m.add_event(frame, dropped, was_delivered, service, energy, switched > 0.5,
                              move != HOVER, battery, c.time)
@@ -430,6 +515,11 @@ class BsNode(Node):
             self._end_run("interrupted")
         else:
             self._pacer.next_event()
+
+    def _inconsistent(self, key: str, topic: str, detail: str) -> None:
+        """An answer that cannot be right at this event: a detected fault. Logged with node,
+        run, frame and event, and handled as a lost node is (hold, re-run)."""
+        self._watch.inconsistent(key, topic, detail)
 
     # -- scene and diagnostics (unvail_ros.scene) ---------------------------------------------
     def _init_scene(self) -> None:
@@ -489,9 +579,7 @@ class BsNode(Node):
         next_run = c.run + 1
         if finished and not self.stop_requested and \
                 next_run < self.first_run + self.scenario.runs:
-            if self._writer is not None:
-                self._write_summary()   # a killed BS can be resumed after this run
-            self._start_run(next_run)
+            self._start_run(next_run)   # (its summary.json: a killed BS resumes after it)
         else:
             self._finish()
 
@@ -502,8 +590,10 @@ class BsNode(Node):
             sub.callback = discard
 
     def _rerun(self) -> None:
-        """The lost node is back: run the current run again from its first event."""
+        """The lost node is back: run the current run again from its first event, as the
+        next attempt (whatever the aborted one still sends is stale from now on)."""
         run = self._run
+        self._log_stale(f"run {run} attempt {self._attempts}")
         self.frames = [f for f in self.frames if f.run != run]
         if self._writer is not None:
             self._writer.rewrite(self.frames)
@@ -517,12 +607,13 @@ class BsNode(Node):
         self._attempts += 1
         self._start_run(run)
 
-    def _lose_run(self) -> None:
-        """A lost node did not come back: the current run ends ``node_lost``, then finish."""
+    def _lose_run(self, reason: str = "node_lost", code: int = EXIT_NODE_LOST) -> None:
+        """A lost node did not come back, or a run could not be made right: the current run
+        ends ``reason`` and the BS finishes with ``code``."""
         self.failure = self._watch.failure
-        self.exit_code = EXIT_NODE_LOST
+        self.exit_code = code
         if self._event_clock is not None and self._metrics is not None:
-            self._end_run("node_lost")
+            self._end_run(reason)
         else:
             self._finish()
 
@@ -535,6 +626,7 @@ class BsNode(Node):
             return
         self.finished_at = time.perf_counter()
         self._watch.stop()
+        self._log_stale("the session")
         if self._writer is not None:
             self._writer.close()
         if self.output_dir:
@@ -559,7 +651,27 @@ class BsNode(Node):
             frames=self.frames, wall_time=wall, run_time=wall, completed=completed,
             interrupted=self.stop_requested, failure=self.failure,
             exit_code=self.exit_code if final else 0,
-            extra={"resumed_runs": [s.run for s in self._restored]} if self.resume else None)
+            extra=self._summary_extra())
+
+    def _summary_extra(self) -> dict[str, Any]:
+        extra: dict[str, Any] = {
+            # the attempt of the run in progress, on disk before its first record goes out
+            "attempt_begun": {"run": self._run, "attempt": self._attempts},
+            "stale_records": dict(self.stale),
+            "faults": [{"kind": k, "node": n, "topic": t, "where": w}
+                       for k, n, t, w in self._watch.detected]}
+        if self.resume:
+            extra["resumed_runs"] = [s.run for s in self._restored]
+        return extra
+
+    def _log_stale(self, what: str) -> None:
+        total = sum(self.stale.values())
+        if total > self._stale_logged:
+            self.get_logger().info(
+                f"{what}: dropped {total - self._stale_logged} stale answers (BSRs and relays "
+                f"of another attempt or event; {self.stale['bsr']} BSRs and "
+                f"{self.stale['relay']} relays in all)")
+            self._stale_logged = total
 
     def close(self) -> None:
         """Flush outputs when the node is torn down before finishing (Ctrl-C): the summary

@@ -19,16 +19,20 @@ would say so. ``FaultWatch`` watches three things, none of them per event:
   acknowledge in answer to heartbeats, a few per second, so "everything acknowledged" is
   rarely true even of a healthy recorder.)
 
-A lost node **holds** the graph: the BS drops whatever the protocol topics still bring (a node
-that was stopped answers late; a restarted one acts on the transient-local history it is
-handed) and waits up to ``rejoin_timeout`` seconds for every node to be alive and matched again
-and the graph to be quiet for ``SETTLE_S`` (``REJOIN_SETTLE_S`` after a node restarted in a
-new process). Then it **re-runs** the interrupted run from its
-first event: every UE and the UAV rebuild their state for the run from the seed at its first
-event, so the run's frames equal an undisturbed run's. If nothing comes back in time, the run
-ends ``node_lost`` and the BS exits with ``EXIT_NODE_LOST``. A stall with every node alive
-(a node that answers very late) is not a loss: the late answer continues the run; the BS gives
-up after ``response_timeout + rejoin_timeout`` without an answer.
+A lost node **holds** the graph: the BS drops whatever the protocol topics still bring and
+waits up to ``rejoin_timeout`` seconds for every node to be alive and matched again. Then it
+**re-runs** the interrupted run from its first event as the run's next **attempt**: every
+record carries its attempt (``unvail_ros.attempts``), every node acts only on the newest
+attempt it has seen and rebuilds its state for the run from the seed at that attempt's first
+record, so what a stopped process answers late or a restarted one is handed from
+transient-local history cannot enter the re-run, however soon it starts. No wait decides
+correctness; the waits here decide only when a node counts as lost or back. An answer that
+cannot be right at its event (``BsNode``'s checks against its mirror of the UEs and the UAV's
+last relay) is a detected fault, handled in the same way. After ``max_attempts`` attempts of
+one run, or if nothing comes back in time, the run ends ``node_lost`` (exit
+``EXIT_NODE_LOST``) or ``inconsistent`` (exit ``EXIT_INCONSISTENT``). A stall with every node
+alive (a node that answers very late) is not a loss: the late answer continues the run; the BS
+gives up after ``response_timeout + rejoin_timeout`` without an answer.
 """
 
 from __future__ import annotations
@@ -45,25 +49,20 @@ from unvail_ros import topics
 if TYPE_CHECKING:
     from .bs_node import BsNode
 
-__all__ = ["FaultWatch", "Peer", "EXIT_NOT_READY", "EXIT_NODE_LOST", "TICK_S", "SETTLE_S",
-           "REJOIN_SETTLE_S"]
+__all__ = ["FaultWatch", "Peer", "EXIT_NOT_READY", "EXIT_NODE_LOST", "EXIT_INCONSISTENT",
+           "TICK_S"]
 
 #: Exit code of a BS whose graph never became ready (``discovery_timeout``).
 EXIT_NOT_READY = 3
 #: Exit code of a BS that lost a node mid-run that did not come back (``rejoin_timeout``).
 EXIT_NODE_LOST = 4
+#: Exit code of a BS whose run got answers that cannot be right in ``max_attempts`` attempts.
+EXIT_INCONSISTENT = 5
 #: Seconds between two looks of the watch (steady clock).
 TICK_S = 0.1
-#: Seconds without any protocol message the graph must be quiet before a run is re-run.
-SETTLE_S = 0.5
-#: Seconds a node that was restarted (a new process) must have been there before the re-run.
-#: Fast DDS participants discover a new one at different times: measured here, the UAV's
-#: grant writer matched a restarted UE's reader up to 2.7 s after the BS saw the UE (one
-#: participant announcement period is 3 s). Until every peer has matched it, the new process
-#: may still be handed its predecessor's transient-local history (grants of the aborted
-#: attempt), and a re-run started earlier could take them for its own.
-REJOIN_SETTLE_S = 4.0
-
+#: A gap between two looks longer than this: the BS itself did not run (it was stopped, or
+#: the machine starved it); that time is not counted as the graph's silence.
+_TICK_GAP_S = 1.0
 
 class Peer:
     """A node the BS depends on, as far as DDS tells: its liveliness and whether it was lost."""
@@ -100,12 +99,15 @@ class FaultWatch:
         self.running = False
         self.held = False
         self.failure: Failure | None = None
-        self._hold: tuple[Peer, float, tuple[int, int, int, float]] | None = None
-        self._activity_at = 0.0
+        self._hold: tuple[Peer, float, tuple[int, int, int, int, float]] | None = None
+        #: the kind of the fault that holds the graph: "node_lost" or "inconsistent"
+        self._kind = "node_lost"
+        #: every fault detected: (kind, node key, topic, "run r attempt a frame f event e")
+        self.detected: list[tuple[str, str, str, str]] = []
+        self._last_tick = 0.0
         self._snapshot: tuple[Any, ...] = ()
         self._progress_at = 0.0
         self._stall_logged = False
-        self._restart_at: float | None = None   # when a restarted node last appeared
         self._timer: Any = None
 
     # -- DDS events ----------------------------------------------------------------------------
@@ -124,7 +126,6 @@ class FaultWatch:
                           "killed or stopped)")
             elif status.alive_count_change > 0 and self.held:
                 self.bs.get_logger().info(f"{peer.name} is alive again on {peer.alive_topic}")
-            self._activity_at = time.monotonic()
 
         if key != "recorder":
             return SubscriptionEventCallbacks(liveliness=on_liveliness)
@@ -139,10 +140,8 @@ class FaultWatch:
         def on_matched(status: Any) -> None:
             # A writer of a node matched before: a new process of it (a first one is none).
             if status.current_count_change > 0 and self.running and peer.matched:
-                self._restart_at = time.monotonic()
                 self.lost(peer, f"restarted: a new process publishes {peer.topic}")
             peer.matched = peer.matched or status.current_count > 0
-            self._activity_at = time.monotonic()
 
         return on_matched
 
@@ -158,7 +157,7 @@ class FaultWatch:
         """The first run starts: watch from now on."""
         now = time.monotonic()
         self.running = True
-        self._progress_at = self._activity_at = now
+        self._progress_at = self._last_tick = now
         self._timer = self.bs.create_timer(TICK_S, self.tick,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -168,8 +167,8 @@ class FaultWatch:
             self._timer.cancel()
 
     def discard(self, data: bytes) -> None:
-        """The protocol callbacks while the graph is held: note the activity, drop it."""
-        self._activity_at = time.monotonic()
+        """The protocol callbacks while the graph is held: whatever comes is of the aborted
+        attempt (the re-run has not begun); dropped."""
 
     # -- detection -----------------------------------------------------------------------------
     def awaited(self) -> tuple[str, str]:
@@ -181,9 +180,9 @@ class FaultWatch:
                     ", ".join(topics.bsr_topic(i) for i in missing))
         return "uav", topics.RELAY
 
-    def where(self) -> str:
-        run, frame, event, _ = self.bs._index
-        return f"run {run} frame {frame} event {event}"
+    def where(self, index: tuple[int, int, int, int, float] | None = None) -> str:
+        run, attempt, frame, event, _ = index if index is not None else self.bs._index
+        return f"run {run} attempt {attempt} frame {frame} event {event}"
 
     def _node_names(self, topic: str) -> str:
         try:
@@ -192,6 +191,12 @@ class FaultWatch:
             return ""
         names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos})
         return f" (node {', '.join(names)})" if names else ""
+
+    def _hold_now(self, peer: Peer, now: float, kind: str) -> None:
+        self.held = True
+        self._kind = kind
+        self._hold = (peer, now, self.bs._index)
+        self.bs._hold_graph(self.discard)
 
     def lost(self, peer: Peer, cause: str) -> None:
         """``peer`` died, stopped or restarted: hold the graph (once per fault)."""
@@ -203,9 +208,8 @@ class FaultWatch:
         if self.held:
             self.bs.get_logger().warning(f"{peer.name} {cause} (the graph is held)")
             return
-        self.held = True
-        self._hold = (peer, now, self.bs._index)
-        self.bs._hold_graph(self.discard)
+        self._hold_now(peer, now, "node_lost")
+        self.detected.append(("node_lost", peer.key, peer.alive_topic, self.where()))
         key, topic = self.awaited()
         self.bs.get_logger().error(
             f"{self.where()}: {peer.name}{self._node_names(peer.topic)} {cause}; the BS was "
@@ -213,10 +217,28 @@ class FaultWatch:
             f"{self.rejoin_timeout:g} s for the node to come back, then re-runs run "
             f"{self.bs._index[0]} from its first event (or exits with code {EXIT_NODE_LOST}).")
 
+    def inconsistent(self, key: str, topic: str, detail: str) -> None:
+        """An answer of ``key`` on ``topic`` cannot be right at this event (a detected fault):
+        hold the graph and re-run, as after a lost node that came back."""
+        if not self.running or self.held:
+            return
+        peer = self.peers[key]
+        peer.cause = f"answered inconsistently on {topic}"
+        self._hold_now(peer, time.monotonic(), "inconsistent")
+        self.detected.append(("inconsistent", key, topic, self.where()))
+        self.bs.get_logger().error(
+            f"{self.where()}: inconsistent answer of {peer.name}{self._node_names(topic)} on "
+            f"{topic}: {detail}. A detected fault: the BS holds the graph and re-runs run "
+            f"{self.bs._index[0]} from its first event.")
+
     def tick(self) -> None:
         if not self.running:
             return
         now = time.monotonic()
+        if now - self._last_tick > _TICK_GAP_S:
+            # The BS itself did not run (stopped, or starved): the graph was not silent to it.
+            self._progress_at += now - self._last_tick
+        self._last_tick = now
         if self.held:
             self._tick_held(now)
             return
@@ -254,17 +276,25 @@ class FaultWatch:
             return
         nodes_back = all(p.alive > 0 for p in self.peers.values()
                          if p.seen or p.key != "recorder")
-        settled = now - self._activity_at >= SETTLE_S and (
-            self._restart_at is None or now - self._restart_at >= REJOIN_SETTLE_S)
-        if nodes_back and settled and not bs.missing_matches():
+        # No quiet time, no settling: the re-run's attempt fences off whatever the aborted
+        # one still sends (unvail_ros.attempts), so it is right however soon it starts.
+        if nodes_back and not bs.missing_matches():
+            if bs._attempts >= bs.max_attempts:
+                self.give_up(peer.key, peer.topic, now - since,
+                             f"{peer.name} {peer.cause}; run {index[0]} had "
+                             f"{bs._attempts} attempts (max_attempts = {bs.max_attempts})",
+                             index=index, reason=self._kind)
+                return
             lost = [p.name for p in self.peers.values() if p.lost_at is not None]
             for p in self.peers.values():
                 p.lost_at, p.cause = None, ""
-            self.held, self._hold, self._restart_at = False, None, None
+            self.held, self._hold = False, None
             self._snapshot, self._progress_at, self._stall_logged = (), now, False
+            what = (f"{', '.join(lost) or peer.name} back after {now - since:.1f} s"
+                    if self._kind == "node_lost" else f"held {now - since:.1f} s")
             bs.get_logger().warning(
-                f"{', '.join(lost) or peer.name} back after {now - since:.1f} s; re-running "
-                f"run {index[0]} from its first event")
+                f"{what}; re-running run {index[0]} from its first event as attempt "
+                f"{bs._attempts + 1}")
             bs._rerun()
             return
         if now - since > self.rejoin_timeout:
@@ -277,14 +307,16 @@ class FaultWatch:
                          f"rejoin_timeout = {self.rejoin_timeout:g} s", index=index)
 
     def give_up(self, key: str, topic: str, waited: float, message: str, *,
-                index: tuple[int, int, int, float] | None = None) -> None:
-        """Stop the emulation: the current run ends ``node_lost``, exit ``EXIT_NODE_LOST``."""
-        run, frame, event, _ = index if index is not None else self.bs._index
-        self.failure = Failure(reason="node_lost", node=key, topic=topic, run=run, frame=frame,
+                index: tuple[int, int, int, int, float] | None = None,
+                reason: str = "node_lost") -> None:
+        """Stop the emulation: the current run ends ``reason`` (``node_lost``: exit
+        ``EXIT_NODE_LOST``; ``inconsistent``: ``EXIT_INCONSISTENT``)."""
+        run, _, frame, event, _ = index if index is not None else self.bs._index
+        code = EXIT_INCONSISTENT if reason == "inconsistent" else EXIT_NODE_LOST
+        self.failure = Failure(reason=reason, node=key, topic=topic, run=run, frame=frame,
                                event=event, waited=round(waited, 3), message=message)
         self.bs.get_logger().error(
             f"run {run} frame {frame} event {event}: {message}; giving up (exit code "
-            f"{EXIT_NODE_LOST}); frames.csv keeps every finished frame, summary.json names "
-            "the failure")
+            f"{code}); frames.csv keeps every finished frame, summary.json names the failure")
         self.stop()
-        self.bs._lose_run()
+        self.bs._lose_run(reason, code)

@@ -33,7 +33,7 @@ __all__ = ["RunStatus", "Failure", "END_REASONS", "totals", "summary_dict", "wri
 
 #: How a run can end: all its events; the UAV's battery ran out; a stop (Ctrl-C, SIGTERM)
 #: ended it early; a node stopped answering and did not come back (separate processes).
-END_REASONS = ("completed", "battery_depleted", "interrupted", "node_lost")
+END_REASONS = ("completed", "battery_depleted", "interrupted", "node_lost", "inconsistent")
 
 
 @dataclass
@@ -71,7 +71,8 @@ class RunStatus:
 @dataclass(frozen=True)
 class Failure:
     """What stopped an emulation early: ``reason`` (``node_lost``: a node stopped answering
-    and did not come back within ``rejoin_timeout``; ``not_ready``: the graph never became
+    and did not come back within ``rejoin_timeout``; ``inconsistent``: answers that cannot be
+    right, in ``max_attempts`` attempts of a run; ``not_ready``: the graph never became
     ready), the ``node`` and ``topic`` the BS waited for, where (``run``, ``frame``, ``event``;
     -1 before the first event), how long it waited (wall seconds) and a sentence for people."""
 

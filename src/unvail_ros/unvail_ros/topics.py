@@ -3,8 +3,9 @@
 The lockstep protocol topics carry ``std_msgs/msg/Float64MultiArray`` records: a 1-D array whose
 single ``layout.dim`` is labelled with the record's field names (``"run,frame,event,time,..."``;
 ``name[N]`` marks an N-value field), so every ROS tool shows what each value means and a reader
-needs nothing from this project. Each record starts with ``run, frame, event, time``: nothing
-downstream depends on timing. See docs/interfaces.md for the full table.
+needs nothing from this project. Each record starts with ``run, attempt, frame, event, time``
+(``INDEX``): nothing downstream depends on timing, and a record of an aborted attempt cannot
+be taken for one of the attempt that re-runs it. See docs/interfaces.md for the full table.
 
 The BS polls a UE for its buffer status report (``/ue_<i>/poll`` -> ``/ue_<i>/bsr``) only when
 the UE's buffer can have changed by itself: at the first event of every frame (the UE generates
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 
 __all__ = [
     "Record",
+    "INDEX",
     "CLOCK",
     "X2",
     "RELAY",
@@ -107,7 +109,11 @@ def ue_pose_topic(ue: int) -> str:
     return f"/ue_{ue}/pose"
 
 
-INDEX = ("run", "frame", "event", "time")
+#: Every protocol record starts with its index: the run, the run's **attempt** (1, raised by
+#: the BS each time it re-runs the run after a fault: a fencing token, docs/faults.md), the
+#: frame, the event and the simulated time. A node acts only on records of the newest attempt
+#: it has seen of a run; records of an older attempt are stale and dropped.
+INDEX = ("run", "attempt", "frame", "event", "time")
 POLL_FIELDS = (*INDEX, "ue", "report_pose")
 BSR_FIELDS = (*INDEX, "ue", "queue_length", "dropped", "generated", "sector", "next_arrival")
 GRANT_FIELDS = (*INDEX, "ue", "move", "uav_sector")

@@ -59,7 +59,9 @@ class TeleopNode(Node):
         self._script_run = -1
         self.presses: list[tuple[int, str, str]] = []   # (event, key, what it did)
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
-        self._unpack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).unpacker()
+        x2 = topics.Record(topics.X2, topics.x2_fields(n))
+        self._unpack_x2 = RecordCodec(x2).unpacker()
+        self._x2_queues, self._x2_sectors = x2.span("queue_length", n), x2.span("sector", n)
         self._unpack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)
                                          ).unpacker(("run", "event", "ue", "uav_sector",
                                                      "battery"))
@@ -87,10 +89,11 @@ class TeleopNode(Node):
     def _on_x2(self, data: bytes) -> None:
         v = self._unpack_x2(data)
         n = self.n
-        run, event = int(v[0]), int(v[2])
+        q, sec = self._x2_queues, self._x2_sectors
+        run, event = int(v[0]), int(v[3])
         with self.lock:
-            self.view.on_x2(run, int(v[1]), event, v[3], [int(x) for x in v[5:5 + n]],
-                            [int(x) for x in v[5 + n:5 + 2 * n]], int(v[5 + 2 * n]))
+            self.view.on_x2(run, int(v[2]), event, v[4], [int(x) for x in v[q]],
+                            [int(x) for x in v[sec]], int(v[sec.stop]))
         if self.script:
             self._play(run, event)
         if self.on_event is not None:

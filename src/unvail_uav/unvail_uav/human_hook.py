@@ -71,9 +71,10 @@ class HumanHook:
         self.node.get_logger().info("autopilot " + ("on: the expert decides" if msg.data
                                                     else "off: the person decides"))
 
-    def decided(self, run: float, frame: float, event: float, t: float, ue: int) -> None:
+    def decided(self, run: float, attempt: float, frame: float, event: float, t: float,
+                ue: int) -> None:
         """Publish who made the decision of this event (call right after ``decide``)."""
         p = self.policy
-        self._send(self._pack(run, frame, event, t, ue, _CODE[p.last_decider],
+        self._send(self._pack(run, attempt, frame, event, t, ue, _CODE[p.last_decider],
                               -1 if p.commanded is None else p.commanded,
                               1.0 if p.autopilot else 0.0))

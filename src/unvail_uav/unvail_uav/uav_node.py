@@ -25,6 +25,7 @@ from unvail_model.policy import Observation, Policy
 from unvail_model.uav import Action, UavModel
 from unvail_ros import topics
 from unvail_ros.alive import start_alive
+from unvail_ros.attempts import AttemptFence
 from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
@@ -64,9 +65,12 @@ class UavNode(Node):
         self.policy = policy
         self.uav: UavModel | None = None
         self.run = -1
+        #: the attempt of ``run`` the UAV is in (records of another one are stale)
+        self.attempt = 0.0
+        self._run_f = -1.0   # ``run`` as decoded, for the per-record comparison
         self.ue_sectors: tuple[int, ...] = ()
         self._initial_battery = 0.0
-        self._pending: tuple[float, float, float, float, int, Action] | None = None
+        self._pending: tuple[float, float, float, float, float, int, Action] | None = None
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
         n = self.n
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
@@ -74,7 +78,7 @@ class UavNode(Node):
         self._unpack_x2 = RecordCodec(x2).unpacker()
         self._unpack_uplink = RecordCodec(topics.Record(
             topics.uplink_topic(0), topics.UPLINK_FIELDS)).unpacker(
-                ("run", "event", "has_packet", "service_demand"))
+                ("run", "attempt", "event", "ue", "has_packet", "service_demand"))
         self._pack_grant = RecordCodec(topics.Record(topics.grant_topic(0),
                                                      topics.GRANT_FIELDS)).packer()
         self._pack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)).packer()
@@ -98,14 +102,15 @@ class UavNode(Node):
         # The clock follows the X2's times: no /clock message per event.
         self._set_time = RecordClock(self, self._span)
         self._alive = start_alive(self, topics.UAV_ALIVE)   # for the BS (faults)
+        self.fence = AttemptFence(self.get_logger(), "X2 and uplinks")
         # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out
         from .human_hook import HumanHook
 
         self._human = HumanHook.attach(self, policy, n)
 
-    def _start_run(self, run: int, sectors: tuple[int, ...]) -> None:
+    def _start_run(self, run: int, attempt: float, sectors: tuple[int, ...]) -> None:
         s = self.scenario
-        self.run = run
+        self.run, self._run_f, self.attempt = run, float(run), attempt
         self.ue_sectors = sectors
         self.uav = UavModel(scenario=s, ue_sectors=sectors,
                             rng=rngs.stream(s.seed, run, rngs.BATTERY))
@@ -115,20 +120,26 @@ class UavNode(Node):
 
     def on_x2(self, data: bytes) -> None:
         v = self._unpack_x2(data)
-        run_f, frame_f, event_f, t = v[0], v[1], v[2], v[3]
+        run_f, attempt, frame_f, event_f, t = v[0], v[1], v[2], v[3], v[4]
+        if event_f == 0:   # an attempt's first record: enter it unless a newer one was seen
+            if not self.fence.enter(run_f, attempt):
+                return
+            self._start_run(int(run_f), attempt, tuple(map(int, v[self._sectors])))
+        elif attempt != self.attempt or run_f != self._run_f:
+            self.fence.drop()   # of an aborted attempt, or of one this process never began
+            return
         self._set_time(run_f, t)
-        if event_f == 0 or run_f != self.run:
-            self._start_run(int(run_f), tuple(map(int, v[self._sectors])))
         uav = self.uav
         assert uav is not None
         active = uav.active_ue
         k, m = self.policy.decide(Observation(tuple(map(int, v[self._queues])), self.ue_sectors,
                                               uav.sector, active, int(event_f)))
         if self._human is not None:
-            self._human.decided(run_f, frame_f, event_f, t, k)
+            self._human.decided(run_f, attempt, frame_f, event_f, t, k)
         action = uav.act(k, m)
-        self._pending = (run_f, frame_f, event_f, t, active, action)
-        self._send_grant[k](self._pack_grant(run_f, frame_f, event_f, t, k, m, action.sector))
+        self._pending = (run_f, attempt, frame_f, event_f, t, active, action)
+        self._send_grant[k](self._pack_grant(run_f, attempt, frame_f, event_f, t, k, m,
+                                             action.sector))
         period = self.telemetry_period
         if period and event_f % period == 0:
             run = int(run_f)
@@ -138,23 +149,25 @@ class UavNode(Node):
                                            span=self._span))
 
     def on_uplink(self, data: bytes) -> None:
-        run_u, event_u, has_packet, demand = self._unpack_uplink(data)
+        run_u, attempt_u, event_u, ue_u, has_packet, demand = self._unpack_uplink(data)
         pending, uav = self._pending, self.uav
-        if pending is None or pending[2] != event_u or pending[0] != run_u or uav is None:
-            # Not the answer to the pending grant: a late uplink of a UE that was stopped,
-            # or history of a restarted one, while the BS holds the graph (docs/faults.md).
+        if pending is None or pending[3] != event_u or pending[1] != attempt_u or \
+                pending[0] != run_u or pending[6].ue != ue_u or uav is None:
+            # Not the answer to the pending grant: a late uplink of an aborted attempt, or
+            # history a restarted UE is handed (docs/faults.md). Never relayed.
+            self.fence.drop()
             return
-        run_f, frame_f, event_f, t, active, a = pending
+        run_f, attempt, frame_f, event_f, t, active, a = pending
         self._pending = None
         if has_packet > 0.5:
             self._send_relay(self._pack_relay(
-                run_f, frame_f, event_f, t, a.ue, a.move, active, a.sector_before, a.sector,
-                a.distance, 1.0, demand, uav.service_time(demand, a.distance), a.energy,
+                run_f, attempt, frame_f, event_f, t, a.ue, a.move, active, a.sector_before,
+                a.sector, a.distance, 1.0, demand, uav.service_time(demand, a.distance), a.energy,
                 1.0 if a.switched else 0.0, uav.battery))
         else:
             self._send_relay(self._pack_relay(
-                run_f, frame_f, event_f, t, a.ue, a.move, active, a.sector_before, a.sector,
-                a.distance, 0.0, demand, 0.0, a.energy, 1.0 if a.switched else 0.0,
+                run_f, attempt, frame_f, event_f, t, a.ue, a.move, active, a.sector_before,
+                a.sector, a.distance, 0.0, demand, 0.0, a.energy, 1.0 if a.switched else 0.0,
                 uav.battery))
 
 

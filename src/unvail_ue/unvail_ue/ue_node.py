@@ -24,6 +24,7 @@ from unvail_model.errors import ConfigError
 from unvail_model.ue import UeMobility, UeModel
 from unvail_ros import topics
 from unvail_ros.alive import start_alive
+from unvail_ros.attempts import AttemptFence
 from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
@@ -70,15 +71,18 @@ class UeNode(Node):
         # the queue as it was at the poll (no arrivals happen between: the UE was not due).
         self._pops: list[float] = []
         self.run = -1
+        #: the attempt of ``run`` this UE is in (records of another one are stale)
+        self.attempt = 0.0
+        self._run_f = -1.0   # ``run`` as decoded, for the per-record comparison
         i = self.ue_id
         self._events_per_frame = self.scenario.events_per_frame
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
         self._unpack_poll = RecordCodec(topics.Record(
             topics.poll_topic(i), topics.POLL_FIELDS)).unpacker(
-                ("run", "frame", "event", "time", "report_pose"))
+                ("run", "attempt", "frame", "event", "time", "report_pose"))
         self._unpack_grant = RecordCodec(topics.Record(
-            topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker(topics.GRANT_FIELDS[:4])
+            topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker(topics.INDEX)
         self._pack_bsr = RecordCodec(topics.Record(
             topics.bsr_topic(i), topics.BSR_FIELDS)).packer()
         self._pack_uplink = RecordCodec(topics.Record(
@@ -96,6 +100,7 @@ class UeNode(Node):
         # The clock follows the polls' and grants' times: no /clock message per event.
         self._set_time = RecordClock(self, self._span)
         self._alive = start_alive(self, topics.ue_alive_topic(i))   # for the BS (faults)
+        self.fence = AttemptFence(self.get_logger(), "polls and grants")
 
     @property
     def sector(self) -> int:
@@ -103,9 +108,9 @@ class UeNode(Node):
             return self._sector_override
         return self.scenario.sectors_for_run(max(self.run, 0))[self.ue_id]
 
-    def _start_run(self, run: int) -> None:
+    def _start_run(self, run: int, attempt: float) -> None:
         s, i = self.scenario, self.ue_id
-        self.run = run
+        self.run, self._run_f, self.attempt = run, float(run), attempt
         self._pops.clear()
         self.model = UeModel(ue_id=i, arrival_rate=self.arrival_rate, sector=self.sector,
                              queue_limit=s.queue_limit, packets_per_frame=s.packets_per_frame,
@@ -118,10 +123,15 @@ class UeNode(Node):
     # The two callbacks run once per event or more: they keep to floats as decoded (run, frame
     # and event are whole numbers; ``==`` and ``%`` treat 3.0 as 3) and bound C calls.
     def on_poll(self, data: bytes) -> None:
-        run_f, frame_f, event_f, t, report_pose = self._unpack_poll(data)
+        run_f, attempt, frame_f, event_f, t, report_pose = self._unpack_poll(data)
+        if event_f == 0:   # an attempt's first record: enter it unless a newer one was seen
+            if not self.fence.enter(run_f, attempt):
+                return
+            self._start_run(int(run_f), attempt)
+        elif attempt != self.attempt or run_f != self._run_f:
+            self.fence.drop()   # of an aborted attempt, or of one this process never began
+            return
         self._set_time(run_f, t)
-        if event_f == 0 or run_f != self.run:
-            self._start_run(int(run_f))
         model = self.model
         assert model is not None
         if event_f % self._events_per_frame == 0:
@@ -132,28 +142,30 @@ class UeNode(Node):
         if pops:   # grants before this poll: of earlier events, or (late poll) of this or later
             pops[:] = [e for e in pops if e >= event_f]
             queue_length += len(pops)
-        self._send_bsr(self._pack_bsr(run_f, frame_f, event_f, t, self.ue_id, queue_length,
-                                      drops, model.generated, model.sector, model.next_arrival))
+        self._send_bsr(self._pack_bsr(run_f, attempt, frame_f, event_f, t, self.ue_id,
+                                      queue_length, drops, model.generated, model.sector,
+                                      model.next_arrival))
         if report_pose:
             assert self.mobility is not None
             x, y = self.mobility.advance_to(t)
             self._send_pose(ue_pose(int(run_f), t, x, y, span=self._span))
 
     def on_grant(self, data: bytes) -> None:
-        run_f, frame_f, event_f, t = self._unpack_grant(data)
-        if self.model is None:
-            # A grant before any poll: history a restarted UE gets from the UAV's
-            # transient-local writer (the BS re-runs the run from its first event; see
-            # docs/faults.md). Nothing to serve.
+        run_f, attempt, frame_f, event_f, t = self._unpack_grant(data)
+        if attempt != self.attempt or run_f != self._run_f or self.model is None:
+            # A grant of an aborted attempt: late, or history a restarted UE is handed by the
+            # UAV's transient-local writer (docs/faults.md). Never served.
+            self.fence.drop()
             return
         self._set_time(run_f, t)
         demand = self.model.serve()
         if demand is None:
-            self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 0.0, 0.0))
+            self._send_uplink(self._pack_uplink(run_f, attempt, frame_f, event_f, t, self.ue_id,
+                                                0.0, 0.0))
         else:
             self._pops.append(event_f)
-            self._send_uplink(self._pack_uplink(run_f, frame_f, event_f, t, self.ue_id, 1.0,
-                                                demand))
+            self._send_uplink(self._pack_uplink(run_f, attempt, frame_f, event_f, t,
+                                                self.ue_id, 1.0, demand))
 
 
 def main(args: list[str] | None = None) -> None:

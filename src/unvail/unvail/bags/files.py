@@ -19,19 +19,23 @@ from unvail_model.errors import UnvailError
 from .errors import BagError, BagReadError
 from .mcap import McapSummary
 
-__all__ = ["SCENARIO_KEY", "VERSION_KEY", "ENGINE_KEY", "TELEMETRY_PERIOD_KEY",
+__all__ = ["SCENARIO_KEY", "VERSION_KEY", "ENGINE_KEY", "TELEMETRY_PERIOD_KEY", "RECORDING_KEY",
            "bag_custom_data", "scenario_from_custom_data", "bag_files", "bag_custom_data_of"]
 
 SCENARIO_KEY = "unvail.scenario"
 VERSION_KEY = "unvail.version"
 ENGINE_KEY = "unvail.engine"
 TELEMETRY_PERIOD_KEY = "unvail.telemetry_period"
+#: Bags that carry the same value here are one recording (a recorder that was restarted went
+#: on in a new bag): a data set keeps each run's last attempt across them, each record once.
+RECORDING_KEY = "unvail.recording"
 
 
 # -- custom data ----------------------------------------------------------------------------------
 
 def bag_custom_data(scenario: ScenarioConfig, *, engine: str,
-                    telemetry_period: int | None = None) -> dict[str, str]:
+                    telemetry_period: int | None = None,
+                    recording: str | None = None) -> dict[str, str]:
     """The ``custom_data`` of a bag: the scenario (JSON of its ROS parameters), the engine that
     wrote it and this project's version. ``custom_data`` is rosbag2's own place for it:
     ``ros2 bag info`` shows it, readers get it without decoding a topic."""
@@ -39,6 +43,8 @@ def bag_custom_data(scenario: ScenarioConfig, *, engine: str,
            VERSION_KEY: __version__, ENGINE_KEY: engine}
     if telemetry_period is not None:
         out[TELEMETRY_PERIOD_KEY] = str(telemetry_period)
+    if recording:
+        out[RECORDING_KEY] = recording
     return out
 
 

@@ -123,6 +123,8 @@ class BagRecorderNode(Node):
         declare(self, "discovery_period", 0.1, "seconds between looks for new topics")
         declare(self, "status_period", 0.0,
                 "seconds between 'recorded N messages' log lines; 0: off")
+        declare(self, "recording", "",
+                "name shared by the bags of one recording (a restarted recorder's next bags)")
         if scenario is None:
             scenario = declare_scenario(self)
         self.scenario = scenario
@@ -137,7 +139,8 @@ class BagRecorderNode(Node):
         wanted = topics or (list(graph) if not self.discover_all else [])
         path = bag_path if bag_path is not None else (str(get(self, "bag_path")) or
                                                       default_bag_path())
-        self.bag = BagWriter(path, custom_data=bag_custom_data(scenario, engine=engine))
+        self.bag = BagWriter(path, custom_data=bag_custom_data(
+            scenario, engine=engine, recording=str(get(self, "recording")) or None))
         self.path = self.bag.path
         # Its DDS liveliness tells the BS this recorder lives (docs/faults.md).
         self._alive = start_alive(self, graph_topics.RECORDER_ALIVE)

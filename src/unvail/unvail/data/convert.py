@@ -38,6 +38,7 @@ from unvail_ros.codec import RecordCodec
 from ..bags.errors import BagContentError, BagReadError
 from ..bags.files import (
     ENGINE_KEY,
+    RECORDING_KEY,
     SCENARIO_KEY,
     VERSION_KEY,
     bag_custom_data_of,
@@ -92,6 +93,17 @@ class _Layout:
         self.columns = columns
         self._cols = np.arange(8 * columns)
         self._prefix_cols = np.arange(len(self.prefix))
+
+    def matches(self, buf: np.ndarray, offsets: np.ndarray) -> bool:
+        """Whether the first message at ``offsets`` has this layout (length and label)."""
+        o = int(offsets[0])
+        if o < 0 or o + 9 > buf.size:
+            return False
+        length = int(buf[o + 1:o + 9].view("<u8")[0])
+        if not 0 <= length - self.record_length <= 3:
+            return False
+        head = buf[o + MESSAGE_HEADER_SIZE:o + MESSAGE_HEADER_SIZE + len(self.prefix)]
+        return bool(head.size == self.prefix.size and np.array_equal(head, self.prefix))
 
     def values(self, buf: np.ndarray, offsets: np.ndarray, where: str) -> np.ndarray:
         """``(m, columns)`` float64: the first ``columns`` values of every message."""
@@ -196,17 +208,20 @@ def _open_bag(bag: str | Path, scenario: ScenarioConfig | None) -> _Bag:
 
 class _Columns:
     """Typed columns of one record topic, filled chunk by chunk (preallocated to the count
-    the summary gives): ``key`` = run * 2**32 + event, then the fields a sample uses.
+    the summary gives): ``key`` = run * 2**32 + event, ``attempt``, then the fields a sample
+    uses.
 
     Each column is named by its field in the record definition (``topics.Record``), never by
     a position: ``spec`` maps a column to ``(dtype, field)`` or, for a per-UE column,
     ``(dtype, "<prefix>_*")``: the fields ``<prefix>_0 .. <prefix>_<N-1>``
-    (``topics.Record.span``)."""
+    (``topics.Record.span``). A record without an ``attempt`` field (a bag recorded before
+    it existed) counts as attempt 0."""
 
     def __init__(self, count: int, record: topics.Record, ue_count: int,
                  spec: dict[str, tuple[Any, str]]) -> None:
         self.size = 0
         self._run, self._event = record.index("run"), record.index("event")
+        self._attempt = record.index("attempt") if "attempt" in record.fields else None
         self._at: dict[str, tuple[int, int]] = {}   # column -> (first value, width; 0 = 1-D)
         for name, (_, fld) in spec.items():
             if fld.endswith("_*"):
@@ -215,9 +230,10 @@ class _Columns:
             else:
                 self._at[name] = (record.index(fld), 0)
         #: values per message the columns need (a prefix of the record's fields)
-        self.columns = 1 + max(self._run, self._event,
+        self.columns = 1 + max(self._run, self._event, self._attempt or 0,
                                *(at + max(w, 1) - 1 for at, w in self._at.values()))
         self.key = np.empty(count, np.int64)
+        self.attempt = np.zeros(count, np.int32)
         self.cols = {name: np.empty((count, self._at[name][1]) if self._at[name][1] else count,
                                     dtype) for name, (dtype, _) in spec.items()}
 
@@ -228,79 +244,183 @@ class _Columns:
                                "summary counts")
         self.key[i:i + m] = ((values[:, self._run].astype(np.int64) << 32)
                              + values[:, self._event].astype(np.int64))
+        if self._attempt is not None:
+            self.attempt[i:i + m] = values[:, self._attempt]
         for name, (at, w) in self._at.items():
             self.cols[name][i:i + m] = values[:, at:at + w] if w else values[:, at]
         self.size = i + m
 
-    def keep_last_attempts(self) -> list[int]:
-        """Keep only each run's last attempt; returns the runs that had earlier ones.
-
-        The BS re-runs a run from its first event when a lost node came back (docs/faults.md),
-        so a bag recorded meanwhile holds the aborted attempt too. Records are in the order
-        the recorder got them (one writer per topic: DDS keeps its order), and every attempt
-        starts with the run's event 0: a run's records before its last event 0 are dropped.
-        """
-        run, event = self.key >> 32, self.key & 0xFFFFFFFF
-        starts = np.flatnonzero(event == 0)
-        if len(starts) == len(np.unique(run[starts])):
-            return []
-        last: dict[int, int] = {}
-        for i in starts.tolist():
-            last[int(run[i])] = i
-        keep = np.ones(len(self.key), bool)
-        position = np.arange(len(self.key))
-        runs = []
-        for r, i in last.items():
-            earlier = (run == r) & (position < i)
-            if earlier.any():
-                keep[earlier] = False
-                runs.append(r)
-        self.key = self.key[keep]
+    def _keep(self, keep: np.ndarray) -> None:
+        self.key, self.attempt = self.key[keep], self.attempt[keep]
         self.cols = {name: v[keep] for name, v in self.cols.items()}
         self.size = len(self.key)
-        return sorted(runs)
+
+    def drop_repeated_starts(self) -> None:
+        """One bag: an attempt whose first event (event 0) was recorded more than once (a BS
+        started anew on the same graph, or a bag from before the attempt field, where every
+        re-run shows only as a new event 0) keeps its records from its last event 0 on.
+        Records are in the order the recorder got them (one writer per topic: DDS keeps
+        its order)."""
+        run, event = self.key >> 32, self.key & 0xFFFFFFFF
+        starts = np.flatnonzero(event == 0)
+        ra = (run << 20) + self.attempt
+        if len(starts) == len(np.unique(ra[starts])):
+            return
+        last: dict[int, int] = {}
+        for i in starts.tolist():
+            last[int(ra[i])] = i
+        keep = np.ones(len(self.key), bool)
+        position = np.arange(len(self.key))
+        for r, i in last.items():
+            keep[(ra == r) & (position < i)] = False
+        self._keep(keep)
+
+    @staticmethod
+    def merged(parts: list[_Columns]) -> _Columns:
+        """The columns of the bags of one recording, in bag order."""
+        if len(parts) == 1:
+            return parts[0]
+        out = parts[0]
+        out.key = np.concatenate([p.key for p in parts])
+        out.attempt = np.concatenate([p.attempt for p in parts])
+        out.cols = {name: np.concatenate([p.cols[name] for p in parts]) for name in out.cols}
+        out.size = len(out.key)
+        return out
+
+    def keep_last_attempts(self, merged: bool = False) -> list[int]:
+        """Keep only each run's last attempt (by its attempt number), each record once;
+        returns the runs that had earlier attempts.
+
+        The BS re-runs a run from its first event when a lost node came back, as the run's
+        next attempt (docs/faults.md), so a bag recorded meanwhile holds the aborted attempt
+        too; a restarted recorder's next bag may hold again records the bag before it has
+        (transient-local history)."""
+        run = self.key >> 32
+        runs, inverse = np.unique(run, return_inverse=True)
+        newest = np.full(len(runs), -1, np.int32)
+        np.maximum.at(newest, inverse, self.attempt)
+        keep = self.attempt == newest[inverse]
+        aborted = [int(r) for r in np.unique(run[~keep])]
+        if not keep.all():
+            self._keep(keep)
+        if merged:   # one recording in several bags: a record may be in two of them
+            _, first = np.unique(self.key, return_index=True)
+            if len(first) < len(self.key):
+                self._keep(np.sort(first))
+        return aborted
+
+    def check_complete(self, where: str, topic: str) -> None:
+        """Every kept run must hold its events from 0 on, with no gap (a recorder that fell
+        behind or was stopped and lost records would otherwise give another data set)."""
+        if not self.size:
+            return
+        run, event = self.key >> 32, self.key & 0xFFFFFFFF
+        order = np.lexsort((event, run))
+        r, e = run[order], event[order]
+        first = np.r_[True, r[1:] != r[:-1]]
+        step = np.r_[0, np.diff(e)]
+        bad = (first & (e != 0)) | (~first & (step != 1))
+        if bad.any():
+            i = int(np.argmax(bad))
+            before = -1 if first[i] else int(e[i - 1])
+            a = int(self.attempt[order][i])
+            raise BagContentError(
+                f"{where}: run {int(r[i])} (attempt {a}) misses its {topic} records of events "
+                f"{before + 1}..{int(e[i]) - 1}: the recorder lost them (it fell behind or "
+                "was stopped); record the run again, or convert bags without it")
 
 
-def _stream_bag(bag: _Bag, on_chunk: Callable[[int], None]) -> dict[str, np.ndarray]:
-    """One bag's joined columns (arrays of its sample count)."""
+def _stream_bag(bag: _Bag, on_chunk: Callable[[int], None]) -> tuple[_Columns, _Columns]:
+    """One bag's X2 and relay columns (its repeated attempt starts dropped)."""
     n = bag.scenario.ue_count
-    x2_record = topics.Record(topics.X2, topics.x2_fields(n))
-    relay_record = topics.Record(topics.RELAY, topics.RELAY_FIELDS)
-    xc = _Columns(bag.x2_count, x2_record, n, {
-        "run": (np.int32, "run"), "frame": (np.int32, "frame"), "event": (np.int32, "event"),
-        "ue_count": (np.int16, "ue_count"), "queue_lengths": (np.int16, "queue_length_*"),
-        "ue_sectors": (np.int8, "sector_*")})
-    rc = _Columns(bag.relay_count, relay_record, n, {
-        "frame": (np.int32, "frame"), "ue": (np.int8, "ue"), "move": (np.int8, "move"),
-        "active_ue": (np.int8, "active_ue"), "uav_sector_before": (np.int8, "uav_sector_before")})
-    x2 = _Layout(x2_record, xc.columns)
-    relay = _Layout(relay_record, rc.columns)
+    x2_record, relay_record = (topics.Record(topics.X2, topics.x2_fields(n)),
+                               topics.Record(topics.RELAY, topics.RELAY_FIELDS))
+    x2_spec = {"run": (np.int32, "run"), "frame": (np.int32, "frame"),
+               "event": (np.int32, "event"), "ue_count": (np.int16, "ue_count"),
+               "queue_lengths": (np.int16, "queue_length_*"),
+               "ue_sectors": (np.int8, "sector_*")}
+    relay_spec = {"frame": (np.int32, "frame"), "ue": (np.int8, "ue"),
+                  "move": (np.int8, "move"), "active_ue": (np.int8, "active_ue"),
+                  "uav_sector_before": (np.int8, "uav_sector_before")}
+    # the layouts of this bag's records: today's, or (an older bag) without the attempt
+    choices = {t: (count, spec, (rec, _legacy(rec)))
+               for t, rec, count, spec in ((topics.X2, x2_record, bag.x2_count, x2_spec),
+                                           (topics.RELAY, relay_record, bag.relay_count,
+                                            relay_spec))}
+    chosen: dict[str, tuple[_Layout, _Columns]] = {}
     for path, summary in zip(bag.files, bag.summaries, strict=True):
         where = f"MCAP file {path}"
-        wanted = [(cid, x2, xc) for cid in summary.channel_ids(topics.X2)]
-        wanted += [(cid, relay, rc) for cid in summary.channel_ids(topics.RELAY)]
-        ids = tuple(cid for cid, _, _ in wanted)
+        wanted = [(cid, t) for t in (topics.X2, topics.RELAY) for cid in summary.channel_ids(t)]
+        ids = tuple(cid for cid, _ in wanted)
         try:
             with open(path, "rb") as f:
                 for chunk in summary.chunks:
                     buf, offs, total = chunk_messages(f, chunk, ids, where)
-                    for cid, layout, cols in wanted:
+                    for cid, t in wanted:
                         o = offs.get(cid)
-                        if o is not None and o.size:
-                            cols.add(layout.values(buf, o, where), where, layout.topic)
+                        if o is None or not o.size:
+                            continue
+                        if t not in chosen:
+                            count, spec, records = choices[t]
+                            record = _choose_record(records, buf, o)
+                            cols = _Columns(count, record, n, spec)
+                            chosen[t] = _Layout(record, cols.columns), cols
+                        layout, cols = chosen[t]
+                        cols.add(layout.values(buf, o, where), where, layout.topic)
                     on_chunk(total)
         except OSError as err:
             raise BagReadError(f"cannot read {where}: {err.strerror}") from err
+    for t, (count, spec, records) in choices.items():
+        if t not in chosen:   # (the summary counts messages its chunks do not hold)
+            cols = _Columns(count, records[0], n, spec)
+            chosen[t] = _Layout(records[0], cols.columns), cols
+    xc, rc = chosen[topics.X2][1], chosen[topics.RELAY][1]
     if xc.size != len(xc.key) or rc.size != len(rc.key):
         raise BagReadError(f"bag {bag.path} is corrupt: its summary counts {len(xc.key)} "
                            f"{topics.X2} and {len(rc.key)} {topics.RELAY} messages, its chunks "
                            f"hold {xc.size} and {rc.size}")
-    x_size, r_size = xc.size, rc.size
-    x_runs, r_runs = xc.keep_last_attempts(), rc.keep_last_attempts()
-    out = _join(bag, xc, rc)
-    out["_aborted"] = np.array([x_size - xc.size, r_size - rc.size])
-    out["_aborted_runs"] = np.array(sorted(set(x_runs) | set(r_runs)), np.int64)
-    return out
+    xc.drop_repeated_starts()
+    rc.drop_repeated_starts()
+    return xc, rc
+
+
+def _legacy(record: topics.Record) -> topics.Record:
+    """``record`` as bags recorded before the ``attempt`` field have it."""
+    return topics.Record(record.topic, tuple(f for f in record.fields if f != "attempt"),
+                         record.msgtype)
+
+
+def _choose_record(records: tuple[topics.Record, ...], buf: np.ndarray,
+                   offsets: np.ndarray) -> topics.Record:
+    """The record (today's, or the one before the attempt field) whose layout the bag's first
+    message of a topic has; today's if neither (its check then names the problem)."""
+    for record in records:
+        if _Layout(record, 1).matches(buf, offsets):
+            return record
+    return records[0]
+
+
+def _group_recordings(opened: list[_Bag]) -> list[list[int]]:
+    """Indices of ``opened`` by recording: bags that name the same recording in their
+    ``custom_data`` (a recorder restarted into a new bag) form one group, in the order given;
+    every other bag is a group of its own."""
+    groups: list[list[int]] = []
+    by_name: dict[str, list[int]] = {}
+    for i, b in enumerate(opened):
+        name = b.custom_data.get(RECORDING_KEY, "")
+        if name and name in by_name:
+            by_name[name].append(i)
+            continue
+        groups.append([i])
+        if name:
+            by_name[name] = groups[-1]
+    return groups
+
+
+def _attempt_of_runs(cols: _Columns) -> dict[int, int]:
+    """The attempt each run kept (0: a bag from before the attempt field)."""
+    runs, first = np.unique(cols.key >> 32, return_index=True)
+    return dict(zip(runs.tolist(), cols.attempt[first].tolist(), strict=True))
 
 
 def _order(key: np.ndarray, where: str, topic: str) -> np.ndarray | None:
@@ -388,24 +508,41 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
     at = 0
     bar = _progress(sum(b.message_count for b in opened), progress)
     try:
-        for b in opened:
-            cols = _stream_bag(b, bar.update)
+        for group in _group_recordings(opened):
+            members = [opened[i] for i in group]
+            streamed = [_stream_bag(b, bar.update) for b in members]
+            xc = _Columns.merged([x for x, _ in streamed])
+            rc = _Columns.merged([r for _, r in streamed])
+            x_size, r_size = xc.size, rc.size
+            merged = len(members) > 1
+            aborted_runs = sorted(set(xc.keep_last_attempts(merged)) |
+                                  set(rc.keep_last_attempts(merged)))
+            where = (f"bag {members[0].path}" if len(members) == 1 else
+                     "bags " + ", ".join(str(b.path) for b in members) + " (one recording)")
+            xc.check_complete(where, topics.X2)
+            attempts = _attempt_of_runs(xc)
+            cols = _join(members[0], xc, rc)
             unmatched = cols.pop("_unmatched")
-            aborted, aborted_runs = cols.pop("_aborted"), cols.pop("_aborted_runs")
             m = len(cols["run"])
             for name, arr in cols.items():
                 out[name][at:at + m] = arr
             at += m
-            demonstrated.append((m, bag_demonstrator_codes(b.files, b.summaries, cols["run"],
-                                                            cols["event"])))
-            src = b.provenance()
+            demonstrated.append((m, bag_demonstrator_codes(
+                [f for b in members for f in b.files],
+                [x for b in members for x in b.summaries], cols["run"], cols["event"])))
+            src = members[0].provenance()
+            if len(members) > 1:
+                src["recording"] = members[0].custom_data.get(RECORDING_KEY)
+                src["bags"] = [b.provenance() for b in members]
             src.update(samples=m, runs=sorted(int(r) for r in np.unique(cols["run"])),
                        x2_without_relay=int(unmatched[0]), relay_without_x2=int(unmatched[1]))
-            if len(aborted_runs):  # a lost node made the BS re-run these runs
+            if aborted_runs:  # faults made the BS re-run these runs (or a recorder repeat)
                 src["aborted_attempts"] = {
-                    "runs": [int(r) for r in aborted_runs], "x2_dropped": int(aborted[0]),
-                    "relay_dropped": int(aborted[1]),
-                    "kept": "the last attempt of each run (from its last event 0 on)"}
+                    "runs": aborted_runs, "x2_dropped": int(x_size - xc.size),
+                    "relay_dropped": int(r_size - rc.size),
+                    "attempts": {str(r): attempts.get(r, 0) for r in aborted_runs},
+                    "kept": "the last attempt of each run (by its attempt number), each "
+                            "record once"}
             sources.append(src)
     finally:
         bar.close()

@@ -40,9 +40,13 @@ def _decision_columns(files: Sequence[Path], summaries: Sequence[McapSummary],
                       names: Sequence[str]) -> np.ndarray | None:
     """``(m, len(names))`` float64 values of every ``/uav/decision`` record of a bag, in file
     order, or ``None`` if the bag has no such topic."""
-    codec = RecordCodec(topics.Record(topics.UAV_DECISION, topics.DECISION_FIELDS))
-    at = MESSAGE_HEADER_SIZE + codec.data_offset
-    cols = np.concatenate([8 * topics.DECISION_FIELDS.index(n) + np.arange(8) for n in names])
+    # today's record, and the one of bags recorded before the attempt field
+    layouts = []
+    for fields in (topics.DECISION_FIELDS,
+                   tuple(f for f in topics.DECISION_FIELDS if f != "attempt")):
+        codec = RecordCodec(topics.Record(topics.UAV_DECISION, fields))
+        layouts.append((codec, MESSAGE_HEADER_SIZE + codec.data_offset,
+                        np.concatenate([8 * fields.index(n) + np.arange(8) for n in names])))
     parts: list[np.ndarray] = []
     found = False
     for path, summary in zip(files, summaries, strict=True):
@@ -59,6 +63,10 @@ def _decision_columns(files: Sequence[Path], summaries: Sequence[McapSummary],
                         o = offs.get(cid)
                         if o is None or not o.size:
                             continue
+                        length = int(buf[int(o[0]) + 1:int(o[0]) + 9].view("<u8")[0])
+                        codec, at, cols = next(
+                            (x for x in layouts
+                             if 0 <= length - (x[1] - 9 + 8 * x[0].n) <= 3), layouts[0])
                         if int(o.max()) + at + 8 * codec.n > buf.size:
                             raise BagReadError(f"{where} is corrupt: a {topics.UAV_DECISION} "
                                                "message runs past its chunk")
@@ -100,7 +108,8 @@ def demonstrator_codes(decisions: tuple[np.ndarray, np.ndarray], run: np.ndarray
     want = (run.astype(np.int64) << 32) + event.astype(np.int64)
     order = np.argsort(key, kind="stable")
     k, w = key[order], who[order]
-    i = np.clip(np.searchsorted(k, want), 0, max(len(k) - 1, 0))
+    # an event decided in several attempts of its run (re-runs after faults): the last one
+    i = np.clip(np.searchsorted(k, want, side="right") - 1, 0, max(len(k) - 1, 0))
     out = np.full(len(want), UNKNOWN, np.int8)
     if len(k):
         hit = k[i] == want
