@@ -198,6 +198,18 @@ class BsNode(Node):
                                      _ignore, LIVELINESS_QOS,
                                      event_callbacks=self._watch.liveliness_events(key))
             for key, peer in self._watch.peers.items()]
+        # What the recorder holds (unvail.bags.recorder_node): a run ends only once it holds
+        # all of the run's last attempt. ``_confirming``: the end reason of a run whose last
+        # relay is in, while the BS waits for that.
+        self._confirming: str | None = None
+        self._recorded = 0.0   # events of this attempt the recorder holds, as it last said
+        if self.extra_subscribers:
+            from unvail_ros.qos import PROGRESS_QOS
+
+            self._unpack_progress = RecordCodec(topics.Record(
+                topics.RECORDER_PROGRESS, topics.PROGRESS_FIELDS)).unpacker()
+            self._progress_sub = self.create_subscription(
+                fma, topics.RECORDER_PROGRESS, self.on_progress, PROGRESS_QOS, raw=True)
         # (not `_clock`: that is rclpy Node's ROS clock, which get_clock() returns)
         self._event_clock: EventClock | None = None
         self._metrics: RunMetrics | None = None
@@ -372,6 +384,7 @@ class BsNode(Node):
         # polled and awaited at event 0, so nothing of the run before is used).
         self._queue[:] = [0.0] * self.n
         self._last_ue = None
+        self._recorded = 0.0
         if self._writer is not None:
             # The attempt is on disk before its first record goes out: a BS that is killed
             # and resumed continues with a higher one (docs/faults.md).
@@ -558,11 +571,50 @@ class BsNode(Node):
         if self.on_frame is not None:
             self.on_frame(row)
 
-    def _end_run(self, reason: str) -> None:
+    def recorder_watched(self) -> bool:
+        """Whether a recorder of this project is watched (its liveliness was seen): the BS
+        then ends each run only once the recorder holds all of it."""
+        peer = self._watch.peers.get("recorder")
+        return peer is not None and peer.seen
+
+    def on_progress(self, data: bytes) -> None:
+        """``/recorder/progress``: a gap in what the recorder holds of this attempt is a
+        detected fault (re-run: the bag would miss records); a run whose last relay is in
+        ends once the recorder holds every event of it."""
+        try:
+            run, attempt, x2, relay, gap = self._unpack_progress(data)
+        except Exception:   # not this record (a foreign publisher): nothing to take
+            return
+        index = self._index
+        if run != index[0] or attempt != index[1] or self._watch.held or \
+                self._event_clock is None:
+            return
+        if gap:
+            self._inconsistent("recorder", topics.RECORDER_PROGRESS,
+                               f"the recorder lost records of this attempt (it holds "
+                               f"{x2:g} X2 and {relay:g} relay records from event 0 on)")
+            return
+        self._recorded = min(x2, relay)
+        self._check_recorded()
+
+    def _check_recorded(self) -> None:
+        reason, c = self._confirming, self._event_clock
+        if reason is not None and c is not None and self._recorded >= c.event:
+            self._confirming = None
+            self._end_run(reason, recorded=True)
+
+    def _end_run(self, reason: str, recorded: bool = False) -> None:
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         # A run cut short keeps its finished frames only; a partial frame is not a row.
         finished = reason in ("completed", "battery_depleted")
+        if finished and not recorded and self.recorder_watched():
+            # The run's last relay is in; it ends once the recorder holds all of it
+            # (on_progress; FaultWatch re-runs it if that does not come).
+            self._confirming = reason
+            self._waiting = -1
+            self._check_recorded()   # the recorder may have said so already
+            return
         last = m.close_frame() if finished else None
         if last is not None:
             self._frame_done(last)
@@ -604,6 +656,7 @@ class BsNode(Node):
         for sub, cb in zip(self._bsr_subs, self._bsr_callbacks, strict=True):
             sub.callback = cb
         self._relay_sub.callback = self.on_relay
+        self._confirming = None
         self._attempts += 1
         self._start_run(run)
 

@@ -174,6 +174,8 @@ class FaultWatch:
     def awaited(self) -> tuple[str, str]:
         """``(node key(s), topic(s))`` the lockstep waits for at this moment."""
         bs = self.bs
+        if bs._confirming is not None:
+            return "recorder", topics.RECORDER_PROGRESS
         if bs._waiting > 0:
             missing = [i for i, ok in enumerate(bs._answered) if not ok]
             return (", ".join(f"ue_{i}" for i in missing),
@@ -243,7 +245,11 @@ class FaultWatch:
             self._tick_held(now)
             return
         bs = self.bs
-        snap = (bs._index, bs._waiting, len(bs.statuses))
+        if bs._confirming is not None and (bs.stop_requested or not bs.recorder_watched()):
+            reason, bs._confirming = bs._confirming, None   # stopped: the run ends as it is
+            bs._end_run(reason, recorded=True)
+            return
+        snap = (bs._index, bs._waiting, len(bs.statuses), bs._confirming)
         held_by_pacer = bool(getattr(bs._pacer, "held", getattr(bs._pacer, "_held", False)))
         if snap != self._snapshot or held_by_pacer:
             if self._stall_logged and snap != self._snapshot:
@@ -253,6 +259,13 @@ class FaultWatch:
             self._snapshot, self._progress_at, self._stall_logged = snap, now, False
         else:
             stalled = now - self._progress_at
+            if bs._confirming is not None and stalled > self.response_timeout:
+                # The recorder does not say it holds the run: it may never (records it
+                # lost before it could tell), so the run is recorded again.
+                self.inconsistent("recorder", topics.RECORDER_PROGRESS,
+                                  f"the recorder did not confirm it holds the run within "
+                                  f"response_timeout = {self.response_timeout:g} s")
+                return
             if stalled > self.response_timeout and not self._stall_logged:
                 self._stall_logged = True
                 key, topic = self.awaited()

@@ -24,7 +24,7 @@ from rclpy.qos import (
 )
 
 __all__ = ["PROTOCOL_QOS", "TELEMETRY_QOS", "CLOCK_QOS", "RECORDER_QOS", "LIVELINESS_LEASE_S",
-           "LIVELINESS_QOS"]
+           "LIVELINESS_QOS", "PROGRESS_QOS"]
 
 #: Lease of the protocol writers' automatic liveliness, wall seconds.
 LIVELINESS_LEASE_S = 2.0
@@ -45,5 +45,10 @@ LIVELINESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                             liveliness=LivelinessPolicy.AUTOMATIC,
                             liveliness_lease_duration=Duration(seconds=LIVELINESS_LEASE_S))
 RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+#: ``/recorder/progress`` (the recorder to the BS): reliable, volatile (a record names the
+#: attempt it is about, so one of an earlier BS or attempt is never taken for the current).
+PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)

@@ -26,6 +26,8 @@ __all__ = [
     "CLOCK",
     "X2",
     "RELAY",
+    "RECORDER_PROGRESS",
+    "PROGRESS_FIELDS",
     "FRAME_METRICS",
     "UAV_POSE",
     "UAV_BATTERY",
@@ -82,6 +84,11 @@ DIAGNOSTICS = "/diagnostics"
 #: carries its DDS liveliness, which the BS watches (``unvail_ros.alive``, docs/faults.md).
 UAV_ALIVE = "/uav/alive"
 RECORDER_ALIVE = "/recorder/alive"
+#: Record: what the recorder holds of the attempt it records (``PROGRESS_FIELDS``): how many
+#: events of ``/x2/scheduling`` and ``/uav/relay`` from event 0 on, with no gap, and whether
+#: it saw a gap. The BS ends a run only once its recorder holds all of it (docs/faults.md).
+RECORDER_PROGRESS = "/recorder/progress"
+PROGRESS_FIELDS = ("run", "attempt", "x2_recorded", "relay_recorded", "gap")
 EMPTY = "std_msgs/msg/Empty"
 
 

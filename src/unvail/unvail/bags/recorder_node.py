@@ -144,6 +144,10 @@ class BagRecorderNode(Node):
         self.path = self.bag.path
         # Its DDS liveliness tells the BS this recorder lives (docs/faults.md).
         self._alive = start_alive(self, graph_topics.RECORDER_ALIVE)
+        # What it holds of the attempt it records, for the BS: /recorder/progress.
+        self._progress = _Progress(self, scenario)
+        self._coverage = {graph_topics.X2: self._progress.on_x2,
+                          graph_topics.RELAY: self._progress.on_relay}
         self._subs: list[Subscription] = []
         self._pending: set[str] = set()  # wanted topics whose type is not known yet
         self._skipped: set[str] = set()
@@ -178,6 +182,21 @@ class BagRecorderNode(Node):
         log_time = log_time_function(name, msgtype, self.n, span=run_span(self.scenario))
         write = self.bag.write
         now = self.get_clock().now
+        coverage = self._coverage.get(name) if msgtype == graph_topics.FLOAT64_MULTI_ARRAY \
+            else None
+        if coverage is not None and log_time is not None:
+            def callback(data: bytes) -> None:
+                try:
+                    ns = log_time(data)
+                except Exception:  # a foreign message on a known topic name
+                    ns = now().nanoseconds
+                write(conn, ns, data)
+                coverage(data)
+
+            self._subs.append(self.create_subscription(
+                graph_topics.msg_class(msgtype), name, callback, subscription_qos(qos),
+                raw=True))
+            return
 
         if log_time is None:
             def callback(data: bytes) -> None:
@@ -243,6 +262,113 @@ class BagRecorderNode(Node):
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+
+
+class _Coverage:
+    """Which events of one attempt a topic's records cover: ``count`` events from event 0 on
+    with no gap (``gap``: a record was missing). A record of an attempt whose event 0 this
+    recorder did not get (history a restarted recorder is handed) covers nothing."""
+
+    __slots__ = ("run", "attempt", "count", "gap")
+
+    def __init__(self) -> None:
+        self.run, self.attempt, self.count, self.gap = -1.0, -1.0, 0, False
+
+    def add(self, run: float, attempt: float, event: float) -> None:
+        if event == 0:
+            self.run, self.attempt, self.count, self.gap = run, attempt, 1, False
+        elif run == self.run and attempt == self.attempt:
+            if event == self.count:
+                self.count += 1
+            else:
+                self.gap = True
+
+
+class _Progress:
+    """``/recorder/progress``: what the recorder holds of the attempt it records. Published
+    at once when the run's records are all in the bag (the bag's chunk written to the file
+    first, so a recorder killed after it keeps them) or a gap is seen, and every
+    ``PERIOD_S`` when it changed. The BS ends a run only once its recorder holds all of it,
+    and re-runs a run its recorder lost records of (docs/faults.md)."""
+
+    PERIOD_S = 0.2
+
+    def __init__(self, node: BagRecorderNode, scenario: ScenarioConfig) -> None:
+        import struct
+
+        from unvail_ros.codec import RecordCodec, raw_publish
+        from unvail_ros.qos import PROGRESS_QOS
+
+        self.node = node
+        self._total = scenario.frames * scenario.events_per_frame
+        self.x2, self.relay = _Coverage(), _Coverage()
+        self._end = -1     # events of the run being recorded, once its last relay is in
+        self._sent: tuple[float, ...] = ()
+        x2 = graph_topics.Record(graph_topics.X2, graph_topics.x2_fields(scenario.ue_count))
+        relay = graph_topics.Record(graph_topics.RELAY, graph_topics.RELAY_FIELDS)
+        d = RecordCodec(x2).data_offset
+        self._x2_at = [d + 8 * x2.index(f) for f in ("run", "attempt", "event")]
+        d = RecordCodec(relay).data_offset
+        self._relay_at = [d + 8 * relay.index(f) for f in ("run", "attempt", "event",
+                                                             "battery")]
+        self._unpack = struct.Struct("<d").unpack_from
+        self._pack = RecordCodec(graph_topics.Record(
+            graph_topics.RECORDER_PROGRESS, graph_topics.PROGRESS_FIELDS)).packer()
+        pub = node.create_publisher(graph_topics.msg_class(graph_topics.FLOAT64_MULTI_ARRAY),
+                                    graph_topics.RECORDER_PROGRESS, PROGRESS_QOS)
+        self._send = raw_publish(pub)
+        self._pub = pub
+        node.create_timer(self.PERIOD_S, self.publish,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _values(self, data: bytes, at: list[int]) -> list[float] | None:
+        try:
+            return [self._unpack(data, i)[0] for i in at]
+        except Exception:  # not a record of this layout (a foreign message): not counted
+            return None
+
+    def on_x2(self, data: bytes) -> None:
+        v = self._values(data, self._x2_at)
+        if v is not None:
+            self.x2.add(*v)
+            if v[2] == 0:
+                self._end = -1
+            self._check()
+
+    def on_relay(self, data: bytes) -> None:
+        v = self._values(data, self._relay_at)
+        if v is not None:
+            run, attempt, event, battery = v
+            self.relay.add(run, attempt, event)
+            if run == self.relay.run and attempt == self.relay.attempt and \
+                    (event + 1 >= self._total or battery <= 0.0):
+                self._end = int(event) + 1
+            self._check()
+
+    def _same(self) -> bool:
+        x, r = self.x2, self.relay
+        return x.run == r.run and x.attempt == r.attempt
+
+    def _check(self) -> None:
+        x, r = self.x2, self.relay
+        if not self._same():
+            return
+        if x.gap or r.gap or (self._end > 0 and x.count >= self._end and
+                              r.count >= self._end):
+            self.publish()
+
+    def publish(self) -> None:
+        x, r = self.x2, self.relay
+        if not self._same() or x.run < 0:
+            return
+        values = (x.run, x.attempt, float(x.count), float(r.count),
+                  1.0 if x.gap or r.gap else 0.0)
+        if values == self._sent:
+            return
+        if self._end > 0 and x.count >= self._end and r.count >= self._end:
+            self.node.bag.flush()   # the run's records in the file before the BS goes on
+        self._sent = values
+        self._send(self._pack(*values))
 
 
 def run_recorder(args: list[str] | None = None) -> int:

@@ -108,6 +108,20 @@ class MessageAppender:
             writer.min_timestamp = min(writer.min_timestamp, chunk.message_start_time)
             writer.max_timestamp = max(writer.max_timestamp, chunk.message_end_time)
 
+    def flush(self) -> bool:
+        """Close the open chunk (if it holds messages) and hand the file's buffer to the
+        operating system, so that a process killed from now on leaves these messages in a
+        chunk ``unvail.bags.recover`` recovers. ``False`` on the fallback path (rosbags'
+        public writer has no such call)."""
+        storage = self._storage
+        if storage is None:
+            return False
+        if storage.chunk.msgs:
+            self._fold_times()
+            storage.close_chunk()
+        storage.bio.flush()
+        return True
+
     def finish(self) -> None:
         """Call before ``Writer.close()``."""
         if self._storage is not None:

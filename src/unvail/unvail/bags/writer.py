@@ -212,6 +212,11 @@ class BagWriter:
     def closed(self) -> bool:
         return self._closed
 
+    def flush(self) -> bool:
+        """Write what was appended so far as a complete chunk into the file (see
+        ``MessageAppender.flush``); ``False`` if this writer cannot."""
+        return not self._closed and self._appender.flush()
+
     def close(self) -> None:
         if self._closed:
             return

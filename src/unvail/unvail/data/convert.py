@@ -220,6 +220,8 @@ class _Columns:
     def __init__(self, count: int, record: topics.Record, ue_count: int,
                  spec: dict[str, tuple[Any, str]]) -> None:
         self.size = 0
+        self.read = 0            # records read (before any was dropped)
+        self.restarted: set[int] = set()   # runs with an attempt begun twice (one bag)
         self._run, self._event = record.index("run"), record.index("event")
         self._attempt = record.index("attempt") if "attempt" in record.fields else None
         self._at: dict[str, tuple[int, int]] = {}   # column -> (first value, width; 0 = 1-D)
@@ -249,6 +251,7 @@ class _Columns:
         for name, (at, w) in self._at.items():
             self.cols[name][i:i + m] = values[:, at:at + w] if w else values[:, at]
         self.size = i + m
+        self.read = self.size
 
     def _keep(self, keep: np.ndarray) -> None:
         self.key, self.attempt = self.key[keep], self.attempt[keep]
@@ -272,7 +275,10 @@ class _Columns:
         keep = np.ones(len(self.key), bool)
         position = np.arange(len(self.key))
         for r, i in last.items():
-            keep[(ra == r) & (position < i)] = False
+            earlier = (ra == r) & (position < i)
+            if earlier.any():
+                keep[earlier] = False
+                self.restarted.add(r >> 20)
         self._keep(keep)
 
     @staticmethod
@@ -281,6 +287,8 @@ class _Columns:
         if len(parts) == 1:
             return parts[0]
         out = parts[0]
+        out.read = sum(p.read for p in parts)
+        out.restarted = set().union(*(p.restarted for p in parts))
         out.key = np.concatenate([p.key for p in parts])
         out.attempt = np.concatenate([p.attempt for p in parts])
         out.cols = {name: np.concatenate([p.cols[name] for p in parts]) for name in out.cols}
@@ -513,10 +521,10 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
             streamed = [_stream_bag(b, bar.update) for b in members]
             xc = _Columns.merged([x for x, _ in streamed])
             rc = _Columns.merged([r for _, r in streamed])
-            x_size, r_size = xc.size, rc.size
             merged = len(members) > 1
             aborted_runs = sorted(set(xc.keep_last_attempts(merged)) |
-                                  set(rc.keep_last_attempts(merged)))
+                                  set(rc.keep_last_attempts(merged)) | xc.restarted |
+                                  rc.restarted)
             where = (f"bag {members[0].path}" if len(members) == 1 else
                      "bags " + ", ".join(str(b.path) for b in members) + " (one recording)")
             xc.check_complete(where, topics.X2)
@@ -538,8 +546,8 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
                        x2_without_relay=int(unmatched[0]), relay_without_x2=int(unmatched[1]))
             if aborted_runs:  # faults made the BS re-run these runs (or a recorder repeat)
                 src["aborted_attempts"] = {
-                    "runs": aborted_runs, "x2_dropped": int(x_size - xc.size),
-                    "relay_dropped": int(r_size - rc.size),
+                    "runs": aborted_runs, "x2_dropped": int(xc.read - xc.size),
+                    "relay_dropped": int(rc.read - rc.size),
                     "attempts": {str(r): attempts.get(r, 0) for r in aborted_runs},
                     "kept": "the last attempt of each run (by its attempt number), each "
                             "record once"}
