@@ -88,7 +88,6 @@ class TeleopNode(Node):
     # -- records -----------------------------------------------------------------------------
     def _on_x2(self, data: bytes) -> None:
         v = self._unpack_x2(data)
-        n = self.n
         q, sec = self._x2_queues, self._x2_sectors
         run, event = int(v[0]), int(v[3])
         with self.lock:
