@@ -572,10 +572,12 @@ class BsNode(Node):
             self.on_frame(row)
 
     def recorder_watched(self) -> bool:
-        """Whether a recorder of this project is watched (its liveliness was seen): the BS
-        then ends each run only once the recorder holds all of it."""
+        """Whether a recorder of this project is watched (its liveliness was seen) and tells
+        what it holds (``/recorder/progress``): the BS then ends each run only once the
+        recorder holds all of it."""
         peer = self._watch.peers.get("recorder")
-        return peer is not None and peer.seen
+        return peer is not None and peer.seen and \
+            self._progress_sub.get_publisher_count() > 0
 
     def on_progress(self, data: bytes) -> None:
         """``/recorder/progress``: a gap in what the recorder holds of this attempt is a

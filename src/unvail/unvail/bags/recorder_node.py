@@ -144,10 +144,10 @@ class BagRecorderNode(Node):
         self.path = self.bag.path
         # Its DDS liveliness tells the BS this recorder lives (docs/faults.md).
         self._alive = start_alive(self, graph_topics.RECORDER_ALIVE)
-        # What it holds of the attempt it records, for the BS: /recorder/progress.
-        self._progress = _Progress(self, scenario)
-        self._coverage = {graph_topics.X2: self._progress.on_x2,
-                          graph_topics.RELAY: self._progress.on_relay}
+        # What it holds of the attempt it records, for the BS: /recorder/progress (only when
+        # it records both /x2/scheduling and /uav/relay; see _start_progress).
+        self._progress: _Progress | None = None
+        self._coverage = {graph_topics.X2: self._on_x2, graph_topics.RELAY: self._on_relay}
         self._subs: list[Subscription] = []
         self._pending: set[str] = set()  # wanted topics whose type is not known yet
         self._skipped: set[str] = set()
@@ -173,6 +173,7 @@ class BagRecorderNode(Node):
         self._status_count = -1
         if status > 0:
             self.create_timer(status, self._log_status, clock=steady)
+        self._start_progress()
         self.get_logger().info(f"recording {len(self._subs)} topics into {self.path}"
                                + (" (and every topic discovered)" if self.discover_all else ""))
 
@@ -212,6 +213,22 @@ class BagRecorderNode(Node):
         self._subs.append(self.create_subscription(graph_topics.msg_class(msgtype), name,
                                                    callback, subscription_qos(qos), raw=True))
 
+    def _on_x2(self, data: bytes) -> None:
+        if self._progress is not None:
+            self._progress.on_x2(data)
+
+    def _on_relay(self, data: bytes) -> None:
+        if self._progress is not None:
+            self._progress.on_relay(data)
+
+    def _start_progress(self) -> None:
+        """Tell the BS what this recorder holds once it records both topics a data set needs
+        (a recorder of other topics tells nothing, and the BS does not wait for it)."""
+        recorded = self.bag.connections
+        if self._progress is None and graph_topics.X2 in recorded and \
+                graph_topics.RELAY in recorded:
+            self._progress = _Progress(self, self.scenario)
+
     def _discover(self) -> None:
         recorded = self.bag.connections
         for name, types in self.get_topic_names_and_types():
@@ -231,6 +248,7 @@ class BagRecorderNode(Node):
                 continue
             self._pending.discard(name)
             self.get_logger().info(f"recording {name} ({msgtype})")
+        self._start_progress()
 
     def _log_status(self) -> None:
         counts = self.bag.counts
