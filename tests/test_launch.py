@@ -199,6 +199,11 @@ def test_recorder_killed_mid_run_is_respawned_and_its_bag_recovered(
     assert f"recovered the torn bag {bag}" in log, log
     assert (bag / "metadata.yaml").is_file() and (bag / "bag.mcap.torn").is_file()
     assert _read_bag(bag) > 0 and _read_bag(tmp_path / "bag_1") > 0
+    # AND both bags say they are one recording, named by the first bag
+    from unvail.bags.files import RECORDING_KEY, bag_custom_data_of
+
+    for b in (bag, tmp_path / "bag_1"):
+        assert bag_custom_data_of(b).get(RECORDING_KEY) == str(bag), b
     direct = tmp_path / "direct"
     run_scenario(scenario_from_file(tiny_config), engine="direct", runs=1, frames=40,
                  seed=SEED, policy=ExpertPolicy(), out_dir=direct)
@@ -228,3 +233,68 @@ def test_a_node_failing_before_the_start_stops_the_launch(
     assert code == 2, launcher.output()
     assert "parameter 'sector' = 99 is invalid" in launcher.output()
     assert all(_gone(pid) for pid in pids.values()), pids
+
+
+def test_killed_bs_is_restarted_with_resume(launch: Callable[..., Launcher], tiny_config: Path,
+                                            tmp_path: Path) -> None:
+    # GIVEN a launch with --respawn in its second run (run 0 finished: summary.json has it)
+    out = tmp_path / "out"
+    runs, frames = 2, 30
+    launcher = launch("--runs", str(runs), "--frames", str(frames), "--out", str(out),
+                      "--respawn")
+    pids = launcher.pids()
+    launcher.wait_for(r"^run 1 frame 0:")
+    launcher.note_shm(pids)
+    # WHEN the BS is killed with SIGKILL mid-run
+    os.kill(pids["bs"], signal.SIGKILL)
+    # THEN the launcher restarts it with resume, and the launch ends with the new BS's code
+    line = launcher.wait_for(r"^bs \(pid \d+\) ended with")
+    match = re.fullmatch(r"bs \(pid (\d+)\) ended with killed by SIGKILL; restarted as pid "
+                         r"(\d+) with resume", line)
+    assert match is not None and int(match[1]) == pids["bs"], launcher.output()
+    restarted = int(match[2])
+    launcher.note_shm({"bs": restarted})
+    code = launcher.finish()
+    assert code == 0, launcher.output()
+    bs_log = (out / "logs" / "bs.log").read_text()
+    assert "resume: 1 finished run(s) kept" in bs_log, bs_log[-3000:]
+    # AND the frames equal the direct engine's, byte for byte (run 1 was run again from its
+    # first event by the resumed BS)
+    direct = tmp_path / "direct"
+    run_scenario(scenario_from_file(tiny_config), engine="direct", runs=runs, frames=frames,
+                 seed=SEED, policy=ExpertPolicy(), out_dir=direct)
+    assert (out / "frames.csv").read_bytes() == (direct / "frames.csv").read_bytes()
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] and summary["resumed_runs"] == [0]
+    # AND nothing is left
+    assert all(_gone(pid) for pid in [*pids.values(), restarted]), pids
+    assert launcher.shm_left() == []
+
+
+def test_parameter_rewrite_and_recording_of_every_recorder(tiny_config: Path,
+                                                           tmp_path: Path) -> None:
+    # GIVEN the node commands of a launch with a bag
+    from unvail.system.launch import LaunchOptions, _with_parameter, node_commands
+
+    bag = tmp_path / "bag"
+    options = LaunchOptions(config=tiny_config, out=tmp_path / "out", bag=bag)
+    exes = {name: Path(f"/x/{name}") for name in ("ue_node", "uav_node", "bs_node",
+                                                   "recorder_node")}
+    commands = node_commands(options, scenario_from_file(tiny_config), exes)
+    recorder = commands["recorder"]
+    # THEN the recorder names the recording (the first bag) and its bag
+    i = recorder.index(f"recording:={bag}")
+    assert recorder[i - 1] == "-p" and recorder[-2:] == ["-p", f"bag_path:={bag}"]
+    # WHEN its bag_path is set again (a respawned recorder), wherever the argument stands
+    ros_args = recorder.index("--ros-args") + 1
+    moved = [*recorder[:ros_args], *recorder[-2:], *recorder[ros_args:-2]]
+    for command in (recorder, moved):
+        new = _with_parameter(command, "bag_path", tmp_path / "bag_1")
+        # THEN only that argument changes; the recording stays the first bag
+        assert new.count(f"bag_path:={tmp_path / 'bag_1'}") == 1
+        assert f"bag_path:={bag}" not in new and f"recording:={bag}" in new
+        assert len(new) == len(command)
+    # AND a parameter not given yet is appended
+    assert _with_parameter(commands["bs"], "resume", True)[-2:] == ["-p", "resume:=true"]

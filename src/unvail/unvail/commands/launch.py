@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start the recorder node too, recording a rosbag2/MCAP bag here")
     p.add_argument("--respawn", action="store_true",
                    help="restart a UE, UAV or recorder process that dies, at once, with the "
-                        "same arguments (a recorder into BAG_1, BAG_2, ...)")
+                        "same arguments (a recorder into BAG_1, BAG_2, ...), and a BS killed "
+                        "by a signal with resume (it continues after its last completed run)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the nodes (default: one no process here uses)")
     p.add_argument("--policy", default=None, help="the UAV's policy (default: config)")

@@ -10,8 +10,8 @@ this module is the launcher, and it adds what a plain ``&`` loop lacks:
 - progress: one line per finished frame, read from the BS's ``frames.csv`` as it grows;
 - signals: SIGINT or SIGTERM goes to the BS first (it finishes the current event and writes
   ``summary.json``), then the other nodes are stopped; a second signal sends SIGTERM to every
-  node, a third SIGKILL. The exit code is the BS's (128 + N if it died of signal N); when a
-  node fails before the graph started (the BS would wait for it until its
+  node, a third SIGKILL. The exit code is the last BS's (128 + N if it died of signal N);
+  when a node fails before the graph started (the BS would wait for it until its
   ``discovery_timeout``), the launch stops at once with 2 (a node's parameter error) or 3;
 - no leftovers: each node is the leader of its own process group, and a group still alive
   after a grace period is killed with SIGKILL; the nodes get SIGTERM if the launcher itself
@@ -21,9 +21,15 @@ this module is the launcher, and it adds what a plain ``&`` loop lacks:
 - respawn: a UE, UAV or recorder that dies is started again at once with the same arguments
   (the recorder into a new bag, ``<bag>_1``, ``<bag>_2``, ...), so that the BS, waiting for
   the node to rejoin, can re-run the interrupted run (the BS's side: parameters
-  ``response_timeout``, ``rejoin_timeout``); a node that dies within ``QUICK_DEATH_S`` of
-  its start ``RESPAWN_LIMIT`` times in a row is given up. Without respawn a dead node is
-  reported and the BS decides (it exits with its "node lost" code after ``rejoin_timeout``);
+  ``response_timeout``, ``rejoin_timeout``). A BS killed by a signal the launcher did not
+  send (SIGKILL, SIGSEGV, ...) is started again with ``resume:=true``: it continues
+  ``output_dir`` after its last completed run; a BS that exits (any exit code) ends the
+  launch. A node that dies within ``QUICK_DEATH_S`` of its start ``RESPAWN_LIMIT`` times in a
+  row is given up. Without respawn a dead node is reported and the BS decides (it exits with
+  its "node lost" code after ``rejoin_timeout``);
+- one recording: every recorder (the first and the respawned ones) gets
+  ``recording:=<the first bag>``, which it stores in its bag's ``custom_data``, so the data
+  set converter knows that ``<bag>``, ``<bag>_1``, ... are one recording;
 - torn bags: the bag of a recorder that died without closing it is recovered in place
   (``unvail.bags.recover``, with the scenario in its ``custom_data``, which a torn bag lacks),
   at once when the recorder is respawned, else when the launch ends.
@@ -42,9 +48,7 @@ printed.
 from __future__ import annotations
 
 import contextlib
-import csv
 import ctypes
-import io
 import os
 import signal
 import subprocess
@@ -53,7 +57,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from unvail_model.config import ScenarioConfig, scenario_from_file
 from unvail_model.errors import UnvailError
@@ -62,6 +66,7 @@ from unvail_model.signals import stop_signals
 from .colcon import cached_install, executable, find_sourced, install_env
 from .dds import clean_shm, free_domain_id, shm_files
 from .errors import LaunchError
+from .progress import FramesFollower, frame_line
 
 __all__ = [
     "LaunchError",
@@ -81,6 +86,8 @@ EXIT_NOT_READY = 3
 #: restarted again (it fails on its own: a bad parameter, an existing bag path).
 QUICK_DEATH_S = 5.0
 RESPAWN_LIMIT = 3
+#: The recorder's parameter that names its bag folder.
+BAG_PATH = "bag_path"
 _LOG_TAIL_LINES = 25
 
 
@@ -162,8 +169,20 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     commands["bs"] = bs
     if options.bag is not None:
         commands["recorder"] = [str(executables["recorder_node"]), *common,
-                                "-r", "__node:=recorder", "-p", f"bag_path:={options.bag}"]
+                                "-r", "__node:=recorder", "-p", f"recording:={options.bag}",
+                                "-p", f"{BAG_PATH}:={options.bag}"]
     return commands
+
+
+def _with_parameter(command: list[str], name: str, value: object) -> list[str]:
+    """``command`` with the ROS parameter ``name`` set to ``value``: its (last) ``-p name:=``
+    argument replaced, or one appended."""
+    prefix = f"{name}:="
+    setting = f"{prefix}{_ros_value(value)}"
+    for i in range(len(command) - 1, 0, -1):
+        if command[i].startswith(prefix) and command[i - 1] in ("-p", "--param"):
+            return [*command[:i], setting, *command[i + 1:]]
+    return [*command, "-p", setting]
 
 
 def _pdeathsig() -> Callable[[], None] | None:
@@ -271,65 +290,6 @@ def _stop(nodes: Sequence[NodeProcess], grace: float, sig: int = signal.SIGINT) 
                 n.popen.wait(timeout=grace)
 
 
-# -- progress -------------------------------------------------------------------------------------
-
-class FramesFollower:
-    """New rows of a growing ``frames.csv`` (only complete lines). A file replaced or
-    truncated (the BS rewrites it without an aborted attempt's rows when it re-runs a run) is
-    read again from its start, and ``replaced`` says so until the next call."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._f: IO[str] | None = None
-        self._header: list[str] | None = None
-        self._partial = ""
-        self._inode: int | None = None
-        self.replaced = False
-
-    def rows(self) -> list[dict[str, str]]:
-        self.replaced = False
-        try:
-            st = self.path.stat()
-        except OSError:
-            return []
-        if self._f is None or st.st_ino != self._inode or st.st_size < self._f.tell():
-            self.replaced = self._f is not None
-            self.close()
-            self._f = self.path.open(encoding="utf-8", newline="")
-            self._inode, self._header, self._partial = st.st_ino, None, ""
-        text = self._partial + self._f.read()
-        lines = text.split("\n")
-        self._partial = lines.pop()
-        out = []
-        for values in csv.reader(io.StringIO("\n".join(lines))):
-            if not values:
-                continue
-            if self._header is None:
-                self._header = values
-                continue
-            out.append(dict(zip(self._header, values, strict=False)))
-        return out
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
-
-
-def _frame_line(row: dict[str, str], done: int, total: int, elapsed: float) -> str:
-    def g(key: str, fmt: str = "{}") -> str:
-        value = row.get(key, "?")
-        try:
-            return fmt.format(float(value))
-        except ValueError:
-            return value
-
-    return (f"run {row.get('run', '?')} frame {row.get('frame', '?')}: "
-            f"{row.get('events', '?')} events, delivered {row.get('delivered', '?')}, "
-            f"dropped {row.get('dropped', '?')}, EDT {g('edt', '{:.2f}')}, "
-            f"battery {g('battery', '{:.0f}')}  [{done}/{total} frames, {elapsed:.1f} s]")
-
-
 # -- the launcher ---------------------------------------------------------------------------------
 
 def _check_parameter_file(path: Path, overrides: dict[str, Any]) -> ScenarioConfig:
@@ -417,7 +377,9 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                 f"(LOCALHOST discovery): " + ", ".join(f"{k} pid {v}"
                                                        for k, v in result.pids.items()))
             say(f"logs in {logs}; frames in {frames_csv}")
-            while bs.poll() is None:
+            while True:
+                if bs.poll() is not None and not _respawn_bs(bs, options, result, say):
+                    break
                 if len(signals) > handled:
                     handled = _escalate(len(signals), handled, bs, nodes, say)
                     result.interrupted = True
@@ -451,7 +413,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                     not (result.bags[-1] / "metadata.yaml").exists():
                 say(f"recorder ended with {describe_code(recorder.poll())} without closing "
                     f"its bag {result.bags[-1]}")
-                _recover_quietly(result.bags[-1], scenario, say)
+                _recover_quietly(result.bags[-1], scenario, options.bag, say)
             result.shm_removed = clean_shm(shm_before)
     code = result.bs_code
     result.exit_code = 128 - code if code is not None and code < 0 else (code or 0)
@@ -480,7 +442,7 @@ def _progress(follower: FramesFollower, result: LaunchResult, enabled: bool, tot
     for row in rows:
         result.frames += 1
         if enabled:
-            say(_frame_line(row, result.frames, total, time.monotonic() - start))
+            say(frame_line(row, result.frames, total, time.monotonic() - start))
 
 
 def _escalate(count: int, handled: int, bs: NodeProcess, nodes: dict[str, NodeProcess],
@@ -517,13 +479,7 @@ def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfi
         node.stopping = True  # reported once; the BS decides what happens to the run
         say(f"{what}; not restarted (no --respawn); last lines of {node.log}:\n{node.tail(8)}")
         return False
-    node.signal(signal.SIGKILL)  # anything the node left in its group
-    quick = time.monotonic() - node.started_at < QUICK_DEATH_S
-    node.quick_deaths = node.quick_deaths + 1 if quick else 0
-    if node.quick_deaths >= RESPAWN_LIMIT:
-        node.stopping = True
-        say(f"{what}; it died {node.quick_deaths} times within {QUICK_DEATH_S:.0f} s of its "
-            f"start: not restarted again; last lines of {node.log}:\n{node.tail(8)}")
+    if not _may_restart(node, what, say):
         return False
     torn = None
     if node.name == "recorder" and result.bags[-1].exists():  # else: it died before creating it
@@ -532,7 +488,7 @@ def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfi
         while Path(f"{options.bag}_{k}").exists():
             k += 1
         new_bag = Path(f"{options.bag}_{k}")
-        node.command = [*node.command[:-1], f"bag_path:={new_bag}"]
+        node.command = _with_parameter(node.command, BAG_PATH, new_bag)
         result.bags.append(new_bag)
     pid = node.start()
     result.respawns += 1
@@ -540,18 +496,57 @@ def _on_death(node: NodeProcess, options: LaunchOptions, scenario: ScenarioConfi
     say(f"{what}; restarted as pid {pid}" + (f", recording into {result.bags[-1]}"
                                              if node.name == "recorder" else ""))
     if torn is not None and not (torn / "metadata.yaml").exists():
-        _recover_quietly(torn, scenario, say)  # after the restart: the BS waits meanwhile
+        _recover_quietly(torn, scenario, options.bag, say)  # after the restart: the BS waits
     return True
 
 
-def _recover_quietly(bag: Path, scenario: ScenarioConfig, say: Callable[[str], None]) -> None:
+def _may_restart(node: NodeProcess, what: str, say: Callable[[str], None]) -> bool:
+    """Whether ``node``, which just ended (``what``), may be started again: not after
+    ``RESPAWN_LIMIT`` deaths in a row within ``QUICK_DEATH_S`` of a start (then it is marked
+    stopping and its log's tail is shown). Kills what the node left in its process group."""
+    node.signal(signal.SIGKILL)  # anything the node left in its group
+    quick = time.monotonic() - node.started_at < QUICK_DEATH_S
+    node.quick_deaths = node.quick_deaths + 1 if quick else 0
+    if node.quick_deaths >= RESPAWN_LIMIT:
+        node.stopping = True
+        say(f"{what}; it died {node.quick_deaths} times within {QUICK_DEATH_S:.0f} s of its "
+            f"start: not restarted again; last lines of {node.log}:\n{node.tail(8)}")
+        return False
+    return True
+
+
+def _respawn_bs(bs: NodeProcess, options: LaunchOptions, result: LaunchResult,
+                say: Callable[[str], None]) -> bool:
+    """The BS ended: with ``respawn``, a BS killed by a signal that the launcher did not send
+    is started again with ``resume:=true`` (it continues ``output_dir`` after its last
+    completed run). Returns whether it was restarted (else the launch ends)."""
+    code = bs.poll()
+    if not options.respawn or bs.stopping or code is None or code >= 0:
+        return False
+    what = f"bs (pid {bs.pid}) ended with {describe_code(code)}"
+    result.deaths.append(what)
+    if not _may_restart(bs, what, say):
+        return False
+    bs.command = _with_parameter(bs.command, "resume", True)
+    pid = bs.start()
+    result.respawns += 1
+    result.pids[bs.name] = pid
+    say(f"{what}; restarted as pid {pid} with resume")
+    return True
+
+
+def _recover_quietly(bag: Path, scenario: ScenarioConfig, recording: Path | None,
+                     say: Callable[[str], None]) -> None:
     """Recover the bag of a recorder that died, with the scenario the recorder stored (a torn
-    bag has no custom_data: rosbag2 writes it on closing)."""
+    bag has no custom_data: rosbag2 writes it on closing) and the recording it belongs to
+    (the launch's first bag)."""
     from ..bags.files import bag_custom_data
     from ..bags.recover import recover_bag
 
+    custom_data = bag_custom_data(scenario, engine="graph",
+                                  recording=None if recording is None else str(recording))
     try:
-        report = recover_bag(bag, custom_data=bag_custom_data(scenario, engine="graph"))
+        report = recover_bag(bag, custom_data=custom_data)
         say(f"recovered the torn bag {bag}: {report.summary_line()}")
     except UnvailError as err:
         say(f"could not recover the torn bag {bag}: {err}")
