@@ -11,16 +11,12 @@ runs ``runs`` runs of ``frames`` frames, starting once every protocol topic is m
 
     ros2 run unvail_bs bs_node --ros-args --params-file config/paper.yaml -p output_dir:=out
 
-Faults (``unvail_bs.faults``, docs/faults.md): a UE, the UAV or a recorder that dies or stops
-answering is noticed by DDS liveliness, by a new writer (a restarted node) or after
-``response_timeout`` wall seconds without progress; the BS logs the node it waited for with run,
-frame and event, holds the graph, and waits up to ``rejoin_timeout`` seconds for the node to
-come back, then re-runs the interrupted run from its first event as the run's next attempt
-(every record carries its attempt; the nodes drop records of older ones, so its frames equal
-an undisturbed run's; ``frames.csv`` is rewritten without the aborted attempt's rows). An answer
-that cannot be right at its event (checked against the BS's mirror of the queues and the
-UAV's last relay) is a detected fault, handled the same way. ``resume``
-continues an ``output_dir`` of a BS that was killed after its last completed run.
+Faults (``unvail_bs.faults``, docs/faults.md): a node that dies, stops, restarts or answers
+what cannot be right is noticed, named with run, attempt, frame and event; the BS holds the
+graph and re-runs the interrupted run as its next attempt once the node is back (every record
+carries its attempt; the nodes drop older ones, so its frames equal an undisturbed run's).
+A run ends only once a recorder holds all of it (``unvail_bs.recording``). ``resume``
+continues an ``output_dir`` of a BS that was killed, above every attempt it had begun.
 
 Exit codes: 0 every run ran (or ended on an empty battery); 2 a parameter is invalid; 3 the
 graph never became ready within ``discovery_timeout``; 4 a node was lost mid-run and did not
@@ -42,19 +38,23 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 
 from unvail_model.clock import EventClock, ros_time_ns, run_span
-from unvail_model.errors import ConfigError
 from unvail_model.metrics import EventRecord, FrameMetrics, RunMetrics
 from unvail_model.orbit import HOVER
-from unvail_model.output import FramesWriter, frame_from_row, read_frames_csv
-from unvail_model.summary import Failure, RunStatus, read_summary, write_summary
+from unvail_model.output import FramesWriter
+from unvail_model.summary import Failure, RunStatus, write_summary
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec, encode_clock, raw_publish
 from unvail_ros.node_main import run_node
-from unvail_ros.params import declare, declare_scenario, get
+from unvail_ros.params import declare_scenario
 from unvail_ros.qos import CLOCK_QOS, LIVELINESS_QOS, PROTOCOL_QOS, TELEMETRY_QOS
 from unvail_ros.sim_time import ClockSetter
 
+from . import checks
 from .faults import EXIT_INCONSISTENT, EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
+from .matching import missing_matches
+from .parameters import declare_bs_parameters
+from .recording import RecorderConfirmation
+from .session import ask_policy, restore, session_record
 
 __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
            "EXIT_INCONSISTENT"]
@@ -71,51 +71,15 @@ class BsNode(Node):
                  parameter_overrides: list[Parameter] | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, context=context, parameter_overrides=parameter_overrides,
                          automatically_declare_parameters_from_overrides=False, **kwargs)
-        declare(self, "output_dir", "", "write frames.csv and summary.json here ('' : don't)")
-        declare(self, "discovery_timeout", 60.0,
-                "seconds to wait for every protocol topic to be matched before giving up")
-        declare(self, "extra_subscribers", 0,
-                "extra subscribers (e.g. a recorder) every topic must have before starting")
-        declare(self, "first_run", 0, "index of the first run (runs first_run .. +runs-1)")
-        declare(self, "telemetry_period", 10,
-                "poll every UE, and ask for its position, every this many events; 0: off")
-        declare(self, "response_timeout", 5.0,
-                "wall seconds without an answer before the BS reports the node it waits for")
-        declare(self, "rejoin_timeout", 30.0,
-                "wall seconds to wait for a lost node to come back before exiting with code 4")
-        declare(self, "resume", False,
-                "continue output_dir after its last completed run (a BS that was killed)")
-        declare(self, "max_attempts", 10,
-                "attempts of one run (1 + re-runs after faults) before the BS gives up")
+        p = declare_bs_parameters(self)
         self.scenario = s = declare_scenario(self)
         self._span = run_span(s)  # seconds of ROS time per run
         self.n = s.ue_count
         self._decision_delay = s.decision_delay
-        self.first_run = int(get(self, "first_run"))
-        self.extra_subscribers = int(get(self, "extra_subscribers"))
-        self.discovery_timeout = float(get(self, "discovery_timeout"))
-        self.telemetry_period = int(get(self, "telemetry_period"))
-        if self.first_run < 0 or self.extra_subscribers < 0 or self.discovery_timeout <= 0:
-            raise ConfigError("parameters 'first_run' and 'extra_subscribers' must be >= 0 "
-                              "and 'discovery_timeout' > 0")
-        if self.telemetry_period < 0:
-            raise ConfigError(f"parameter 'telemetry_period' = {self.telemetry_period} is "
-                              "invalid: allowed >= 0 (0 turns telemetry off)")
-        timeouts = {k: float(get(self, k)) for k in ("response_timeout", "rejoin_timeout")}
-        for k, v in timeouts.items():
-            if not v > 0:
-                raise ConfigError(f"parameter '{k}' = {v} is invalid: allowed > 0 (wall "
-                                  "seconds)")
-        self.max_attempts = int(get(self, "max_attempts"))
-        if self.max_attempts < 1:
-            raise ConfigError(f"parameter 'max_attempts' = {self.max_attempts} is invalid: "
-                              "allowed >= 1")
-        out = str(get(self, "output_dir"))
-        self.output_dir = out or None
-        self.resume = bool(get(self, "resume"))
-        if self.resume and not self.output_dir:
-            raise ConfigError("parameter 'resume' is true but 'output_dir' is empty: resume "
-                              "needs the output_dir of the BS to continue")
+        self.first_run, self.extra_subscribers = p.first_run, p.extra_subscribers
+        self.discovery_timeout, self.telemetry_period = p.discovery_timeout, p.telemetry_period
+        self.max_attempts, self.output_dir, self.resume = p.max_attempts, p.output_dir, p.resume
+        timeouts = {"response_timeout": p.response_timeout, "rejoin_timeout": p.rejoin_timeout}
         self.done: Future = Future()
         self.exit_code = 0
         self.on_frame: Callable[[FrameMetrics], None] | None = None
@@ -198,18 +162,16 @@ class BsNode(Node):
                                      _ignore, LIVELINESS_QOS,
                                      event_callbacks=self._watch.liveliness_events(key))
             for key, peer in self._watch.peers.items()]
-        # What the recorder holds (unvail.bags.recorder_node): a run ends only once it holds
-        # all of the run's last attempt. ``_confirming``: the end reason of a run whose last
-        # relay is in, while the BS waits for that.
-        self._confirming: str | None = None
-        self._recorded = 0.0   # events of this attempt the recorder holds, as it last said
+        # What the recorder holds (unvail_bs.recording): a run ends only once it holds all
+        # of the run's last attempt.
+        self._recording: RecorderConfirmation | None = None
         if self.extra_subscribers:
-            from unvail_ros.qos import PROGRESS_QOS
-
-            self._unpack_progress = RecordCodec(topics.Record(
-                topics.RECORDER_PROGRESS, topics.PROGRESS_FIELDS)).unpacker()
-            self._progress_sub = self.create_subscription(
-                fma, topics.RECORDER_PROGRESS, self.on_progress, PROGRESS_QOS, raw=True)
+            recorder = self._watch.peers["recorder"]
+            self._recording = RecorderConfirmation(
+                self, seen=lambda: recorder.seen, held=lambda: self._watch.held,
+                on_gap=lambda why: self._inconsistent("recorder", topics.RECORDER_PROGRESS,
+                                                      why),
+                on_recorded=lambda reason: self._end_run(reason, recorded=True))
         # (not `_clock`: that is rclpy Node's ROS clock, which get_clock() returns)
         self._event_clock: EventClock | None = None
         self._metrics: RunMetrics | None = None
@@ -234,33 +196,9 @@ class BsNode(Node):
     # -- start-up ------------------------------------------------------------------------------
     def missing_matches(self) -> list[str]:
         """What is not matched yet (empty when the graph is ready)."""
-        missing = []
-        extra = self.extra_subscribers
-        for i, pub in enumerate(self.poll_pubs):
-            if pub.get_subscription_count() < 1 + extra:
-                missing.append(f"{topics.poll_topic(i)}: UE {i} not subscribed")
-        if self.x2_pub.get_subscription_count() < 1 + extra:
-            missing.append(f"{topics.X2}: no UAV subscribed")
-        for i, sub in enumerate(self._bsr_subs):
-            if sub.get_publisher_count() < 1:
-                missing.append(f"{topics.bsr_topic(i)}: UE {i} not publishing")
-        if self._relay_sub.get_publisher_count() < 1:
-            missing.append(f"{topics.RELAY}: no UAV publishing")
-        for i in range(self.n):
-            for name in (topics.grant_topic(i), topics.uplink_topic(i)):
-                if self.count_publishers(name) < 1 or self.count_subscribers(name) < 1 + extra:
-                    missing.append(f"{name}: not matched")
-        if extra:
-            watched = [topics.CLOCK, topics.RELAY, topics.FRAME_METRICS, topics.UAV_POSE,
-                       topics.UAV_BATTERY, topics.SCENE, topics.DIAGNOSTICS]
-            for i in range(self.n):
-                watched += [topics.bsr_topic(i), topics.ue_pose_topic(i)]
-            for name in watched:
-                # The BS's own subscriptions count too (BSR, relay): add them.
-                own = 1 if name == topics.RELAY or name.endswith("/bsr") else 0
-                if self.count_subscribers(name) < extra + own:
-                    missing.append(f"{name}: {extra} extra subscriber(s) missing")
-        return missing
+        return missing_matches(self, ue_count=self.n, extra=self.extra_subscribers,
+                               poll_pubs=self.poll_pubs, x2_pub=self.x2_pub,
+                               bsr_subs=self._bsr_subs, relay_sub=self._relay_sub)
 
     def _poll_ready(self) -> None:
         missing = self.missing_matches() or self._watch.not_alive()
@@ -302,68 +240,24 @@ class BsNode(Node):
         self._start_run(self._run)
 
     def _restore(self, out: Any) -> list[FrameMetrics]:
-        """``resume``: keep the finished runs of ``out`` (``summary.json``) and their rows of
-        ``frames.csv``; the next run is the one after them. Returns the rows kept."""
-        summary_path, frames_path = out / "summary.json", out / "frames.csv"
-        if not summary_path.exists():
-            self.get_logger().warning(f"resume: {summary_path} does not exist (no run had "
-                                      f"finished); starting at run {self.first_run}")
-            return []
-        summary = read_summary(summary_path)
-        if summary.get("scenario") != self.scenario.to_parameters():
-            raise ConfigError(f"resume: {summary_path} is of another scenario than this BS's "
-                              "parameters; use the same parameter file, or another output_dir")
-        done: list[RunStatus] = []
-        for row in summary.get("runs", []):
-            status = RunStatus.from_dict(row)
-            if not status.finished or status.run != self.first_run + len(done):
-                break
-            done.append(status)
-        runs = {s.run for s in done}
-        rows = [frame_from_row(r) for r in read_frames_csv(frames_path)
-                if int(r["run"]) in runs] if frames_path.exists() else []
-        for status in done:
-            status.frames = [r for r in rows if r.run == status.run]
-        begun = summary.get("attempt_begun") or {}
-        if begun.get("run") == self.first_run + len(done):
-            # the run the BS was in when it was killed: its records of those attempts may
-            # still reach a node; this BS re-runs it above them
-            self._resume_attempt = int(begun.get("attempt", 0))
-        self._restored = done
-        self.statuses = list(done)
-        self.frames = list(rows)
-        self._run = self.first_run + len(done)
-        self.get_logger().info(
-            f"resume: {len(done)} finished run(s) kept ({len(rows)} frames); continuing at "
-            f"run {self._run}" + (f", attempt {self._resume_attempt + 1}"
-                                  if self._resume_attempt else ""))
-        return rows
+        """``resume``: keep the finished runs of ``out`` (``unvail_bs.session.restore``);
+        returns the rows of ``frames.csv`` kept."""
+        kept = restore(out, self.scenario, self.first_run)
+        log = self.get_logger().info if kept.found else self.get_logger().warning
+        log(f"resume: {kept.note}")
+        self._resume_attempt = kept.attempt_begun
+        self._restored = kept.runs
+        self.statuses = list(kept.runs)
+        self.frames = list(kept.rows)
+        self._run = kept.next_run
+        return kept.rows
 
     def _ask_policy(self) -> None:
         """Ask the node that publishes ``/uav/relay`` for its ``policy`` (for summary.json)."""
-        try:
-            from rclpy.parameter_client import AsyncParameterClient
+        def named(name: str) -> None:
+            self.policy_name = name
 
-            infos = self.get_publishers_info_by_topic(topics.RELAY)
-            if not infos:
-                return
-            info = infos[0]
-            name = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-            client = AsyncParameterClient(self, name)
-            future = client.get_parameters(["policy"])
-        except Exception as err:  # informative only: the summary then says "unknown"
-            self.get_logger().debug(f"could not ask the UAV for its policy: {err}")
-            return
-
-        def done(f: Future) -> None:
-            try:
-                values = f.result().values
-                if values and values[0].string_value:
-                    self.policy_name = values[0].string_value
-            except Exception:
-                pass
-        future.add_done_callback(done)
-        self._policy_client = client
+        self._policy_client = ask_policy(self, topics.RELAY, named)
 
     # -- runs ------------------------------------------------------------------------------------
     def _start_run(self, run: int) -> None:
@@ -384,7 +278,8 @@ class BsNode(Node):
         # polled and awaited at event 0, so nothing of the run before is used).
         self._queue[:] = [0.0] * self.n
         self._last_ue = None
-        self._recorded = 0.0
+        if self._recording is not None:
+            self._recording.begin(run, self._attempts)
         if self._writer is not None:
             # The attempt is on disk before its first record goes out: a BS that is killed
             # and resumed continues with a higher one (docs/faults.md).
@@ -454,13 +349,9 @@ class BsNode(Node):
             if q < queue[i] or q > limit or (dropped > 0 and q != limit) or na < t or \
                     generated != (index[2] + 1) * per_frame or \
                     (event_f != 0 and sector != sectors[i]):
-                self._inconsistent(
-                    f"ue_{i}", topics.bsr_topic(i),
-                    f"reported queue_length {q:g}, dropped {dropped:g}, generated "
-                    f"{generated:g}, sector {sector:g}, next_arrival {na:g}; the BS expected "
-                    f"a queue of {queue[i]:g}..{limit:g}, generated "
-                    f"{(index[2] + 1) * per_frame:g}, sector {sectors[i]:g}, next_arrival >= "
-                    f"{t:g}")
+                self._inconsistent(f"ue_{i}", topics.bsr_topic(i), checks.bsr_detail(
+                    q, dropped, generated, sector, na, queue[i], limit,
+                    (index[2] + 1) * per_frame, sectors[i], t))
                 return
             queue[i], sectors[i], next_arrival[i] = q, sector, na
             answered[i] = True
@@ -489,15 +380,10 @@ class BsNode(Node):
                 (was_delivered and demand <= 0.0) or (last is not None and (
                     active != last or before != self._last_sector or
                     battery != max(0.0, self._last_battery - energy))):
-            self._inconsistent(
-                "uav", topics.RELAY,
-                f"relayed ue {ue:g} (delivered {delivered:g}, service_demand {demand:g}), "
-                f"active_ue {active:g}, uav_sector_before {before:g}, battery {battery!r}, "
-                f"energy {energy!r}; the BS expected a packet iff the buffer of "
-                f"{self._queue[k] if 0 <= k < self.n else 0:g} is not empty, active_ue "
-                f"{last if last is not None else active:g}, uav_sector_before "
-                f"{self._last_sector if last is not None else before:g}, battery "
-                f"{max(0.0, self._last_battery - energy) if last is not None else battery!r}")
+            self._inconsistent("uav", topics.RELAY, checks.relay_detail(
+                ue, delivered, demand, active, before, battery, energy,
+                self._queue[k] if 0 <= k < self.n else 0.0, last, self._last_sector,
+                self._last_battery))
             return
         self._last_ue, self._last_sector, self._last_battery = ue, sector, battery
         self._waiting = -1
@@ -571,51 +457,26 @@ class BsNode(Node):
         if self.on_frame is not None:
             self.on_frame(row)
 
+    @property
+    def confirming(self) -> str | None:
+        """The end reason of a run whose last relay is in while the BS waits for its recorder
+        to hold all of it (``unvail_bs.recording``), else ``None``."""
+        return self._recording.pending if self._recording is not None else None
+
     def recorder_watched(self) -> bool:
-        """Whether a recorder of this project is watched (its liveliness was seen) and tells
-        what it holds (``/recorder/progress``): the BS then ends each run only once the
-        recorder holds all of it."""
-        peer = self._watch.peers.get("recorder")
-        return peer is not None and peer.seen and \
-            self._progress_sub.get_publisher_count() > 0
-
-    def on_progress(self, data: bytes) -> None:
-        """``/recorder/progress``: a gap in what the recorder holds of this attempt is a
-        detected fault (re-run: the bag would miss records); a run whose last relay is in
-        ends once the recorder holds every event of it."""
-        try:
-            run, attempt, x2, relay, gap = self._unpack_progress(data)
-        except Exception:   # not this record (a foreign publisher): nothing to take
-            return
-        index = self._index
-        if run != index[0] or attempt != index[1] or self._watch.held or \
-                self._event_clock is None:
-            return
-        if gap:
-            self._inconsistent("recorder", topics.RECORDER_PROGRESS,
-                               f"the recorder lost records of this attempt (it holds "
-                               f"{x2:g} X2 and {relay:g} relay records from event 0 on)")
-            return
-        self._recorded = min(x2, relay)
-        self._check_recorded()
-
-    def _check_recorded(self) -> None:
-        reason, c = self._confirming, self._event_clock
-        if reason is not None and c is not None and self._recorded >= c.event:
-            self._confirming = None
-            self._end_run(reason, recorded=True)
+        return self._recording is not None and self._recording.watched()
 
     def _end_run(self, reason: str, recorded: bool = False) -> None:
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         # A run cut short keeps its finished frames only; a partial frame is not a row.
         finished = reason in ("completed", "battery_depleted")
-        if finished and not recorded and self.recorder_watched():
-            # The run's last relay is in; it ends once the recorder holds all of it
-            # (on_progress; FaultWatch re-runs it if that does not come).
-            self._confirming = reason
+        if finished and not recorded and self._recording is not None and \
+                self._recording.watched():
+            # The run's last relay is in; it ends once the recorder holds all of it (FaultWatch
+            # re-runs it if that does not come).
             self._waiting = -1
-            self._check_recorded()   # the recorder may have said so already
+            self._recording.wait(reason, c.event)
             return
         last = m.close_frame() if finished else None
         if last is not None:
@@ -658,7 +519,6 @@ class BsNode(Node):
         for sub, cb in zip(self._bsr_subs, self._bsr_callbacks, strict=True):
             sub.callback = cb
         self._relay_sub.callback = self.on_relay
-        self._confirming = None
         self._attempts += 1
         self._start_run(run)
 
@@ -709,15 +569,8 @@ class BsNode(Node):
             extra=self._summary_extra())
 
     def _summary_extra(self) -> dict[str, Any]:
-        extra: dict[str, Any] = {
-            # the attempt of the run in progress, on disk before its first record goes out
-            "attempt_begun": {"run": self._run, "attempt": self._attempts},
-            "stale_records": dict(self.stale),
-            "faults": [{"kind": k, "node": n, "topic": t, "where": w}
-                       for k, n, t, w in self._watch.detected]}
-        if self.resume:
-            extra["resumed_runs"] = [s.run for s in self._restored]
-        return extra
+        return session_record(self._run, self._attempts, self.stale, self._watch.detected,
+                              [s.run for s in self._restored] if self.resume else None)
 
     def _log_stale(self, what: str) -> None:
         total = sum(self.stale.values())

@@ -174,7 +174,7 @@ class FaultWatch:
     def awaited(self) -> tuple[str, str]:
         """``(node key(s), topic(s))`` the lockstep waits for at this moment."""
         bs = self.bs
-        if bs._confirming is not None:
+        if bs.confirming is not None:
             return "recorder", topics.RECORDER_PROGRESS
         if bs._waiting > 0:
             missing = [i for i, ok in enumerate(bs._answered) if not ok]
@@ -245,11 +245,11 @@ class FaultWatch:
             self._tick_held(now)
             return
         bs = self.bs
-        if bs._confirming is not None and (bs.stop_requested or not bs.recorder_watched()):
-            reason, bs._confirming = bs._confirming, None   # stopped: the run ends as it is
-            bs._end_run(reason, recorded=True)
+        reason = bs.confirming
+        if reason is not None and (bs.stop_requested or not bs.recorder_watched()):
+            bs._end_run(reason, recorded=True)   # stopped: the run ends as it is
             return
-        snap = (bs._index, bs._waiting, len(bs.statuses), bs._confirming)
+        snap = (bs._index, bs._waiting, len(bs.statuses), reason)
         held_by_pacer = bool(getattr(bs._pacer, "held", getattr(bs._pacer, "_held", False)))
         if snap != self._snapshot or held_by_pacer:
             if self._stall_logged and snap != self._snapshot:
@@ -259,7 +259,7 @@ class FaultWatch:
             self._snapshot, self._progress_at, self._stall_logged = snap, now, False
         else:
             stalled = now - self._progress_at
-            if bs._confirming is not None and stalled > self.response_timeout:
+            if reason is not None and stalled > self.response_timeout:
                 # The recorder does not say it holds the run: it may never (records it
                 # lost before it could tell), so the run is recorded again.
                 self.inconsistent("recorder", topics.RECORDER_PROGRESS,

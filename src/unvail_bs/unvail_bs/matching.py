@@ -1,0 +1,42 @@
+"""Whether the BS's graph is matched: every UE and the UAV, and the extra subscribers (a
+recorder) on every topic they must take, before a run starts or is re-run."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from unvail_ros import topics
+
+__all__ = ["missing_matches"]
+
+
+def missing_matches(node: Any, *, ue_count: int, extra: int, poll_pubs: Sequence[Any],
+                    x2_pub: Any, bsr_subs: Sequence[Any], relay_sub: Any) -> list[str]:
+    """What is not matched yet, one line each (empty when the graph is ready)."""
+    missing = []
+    for i, pub in enumerate(poll_pubs):
+        if pub.get_subscription_count() < 1 + extra:
+            missing.append(f"{topics.poll_topic(i)}: UE {i} not subscribed")
+    if x2_pub.get_subscription_count() < 1 + extra:
+        missing.append(f"{topics.X2}: no UAV subscribed")
+    for i, sub in enumerate(bsr_subs):
+        if sub.get_publisher_count() < 1:
+            missing.append(f"{topics.bsr_topic(i)}: UE {i} not publishing")
+    if relay_sub.get_publisher_count() < 1:
+        missing.append(f"{topics.RELAY}: no UAV publishing")
+    for i in range(ue_count):
+        for name in (topics.grant_topic(i), topics.uplink_topic(i)):
+            if node.count_publishers(name) < 1 or node.count_subscribers(name) < 1 + extra:
+                missing.append(f"{name}: not matched")
+    if extra:
+        watched = [topics.CLOCK, topics.RELAY, topics.FRAME_METRICS, topics.UAV_POSE,
+                   topics.UAV_BATTERY, topics.SCENE, topics.DIAGNOSTICS]
+        for i in range(ue_count):
+            watched += [topics.bsr_topic(i), topics.ue_pose_topic(i)]
+        for name in watched:
+            # The BS's own subscriptions count too (BSR, relay): add them.
+            own = 1 if name == topics.RELAY or name.endswith("/bsr") else 0
+            if node.count_subscribers(name) < extra + own:
+                missing.append(f"{name}: {extra} extra subscriber(s) missing")
+    return missing
