@@ -526,6 +526,7 @@ def _respawn_bs(bs: NodeProcess, options: LaunchOptions, result: LaunchResult,
     what = f"bs (pid {bs.pid}) ended with {describe_code(code)}"
     result.deaths.append(what)
     if not _may_restart(bs, what, say):
+        _record_bs_lost(options.out, what, code)
         return False
     bs.command = _with_parameter(bs.command, "resume", True)
     pid = bs.start()
@@ -533,6 +534,27 @@ def _respawn_bs(bs: NodeProcess, options: LaunchOptions, result: LaunchResult,
     result.pids[bs.name] = pid
     say(f"{what}; restarted as pid {pid} with resume")
     return True
+
+
+def _record_bs_lost(out: Path, what: str, code: int) -> None:
+    """The BS died again and again and is given up: say so in ``summary.json`` (the last BS
+    could not), so that the run's record names the failure: reason ``bs_lost``."""
+    from unvail_model.output import write_json_atomic
+    from unvail_model.summary import read_summary
+
+    path = out / "summary.json"
+    try:
+        summary = read_summary(path) if path.exists() else {}
+    except (OSError, ValueError):
+        summary = {}
+    begun = summary.get("attempt_begun") or {}
+    summary.update(
+        completed=False, exit_code=128 - code if code < 0 else code,
+        failure={"reason": "bs_lost", "node": "bs", "topic": "",
+                 "run": begun.get("run", -1), "frame": -1, "event": -1, "waited": 0.0,
+                 "message": f"{what}, {RESPAWN_LIMIT} times within {QUICK_DEATH_S:.0f} s of "
+                            "its start: the launcher gave it up"})
+    write_json_atomic(path, summary)
 
 
 def _recover_quietly(bag: Path, scenario: ScenarioConfig, recording: Path | None,
