@@ -259,13 +259,6 @@ class FaultWatch:
             self._snapshot, self._progress_at, self._stall_logged = snap, now, False
         else:
             stalled = now - self._progress_at
-            if reason is not None and stalled > self.response_timeout:
-                # The recorder does not say it holds the run: it may never (records it
-                # lost before it could tell), so the run is recorded again.
-                self.inconsistent("recorder", topics.RECORDER_PROGRESS,
-                                  f"the recorder did not confirm it holds the run within "
-                                  f"response_timeout = {self.response_timeout:g} s")
-                return
             if stalled > self.response_timeout and not self._stall_logged:
                 self._stall_logged = True
                 key, topic = self.awaited()

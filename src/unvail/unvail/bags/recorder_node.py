@@ -284,8 +284,9 @@ class BagRecorderNode(Node):
 
 class _Coverage:
     """Which events of one attempt a topic's records cover: ``count`` events from event 0 on
-    with no gap (``gap``: a record was missing). A record of an attempt whose event 0 this
-    recorder did not get (history a restarted recorder is handed) covers nothing."""
+    with no gap (``gap``: a record was missing). The first record of an attempt that is not
+    its event 0 (a restarted recorder handed history from mid-attempt, or one that fell
+    behind) is a gap: this recorder cannot hold that attempt whole."""
 
     __slots__ = ("run", "attempt", "count", "gap")
 
@@ -300,14 +301,17 @@ class _Coverage:
                 self.count += 1
             else:
                 self.gap = True
+        else:
+            self.run, self.attempt, self.count, self.gap = run, attempt, 0, True
 
 
 class _Progress:
     """``/recorder/progress``: what the recorder holds of the attempt it records. Published
     at once when the run's records are all in the bag (the bag's chunk written to the file
-    first, so a recorder killed after it keeps them) or a gap is seen, and every
-    ``PERIOD_S`` when it changed. The BS ends a run only once its recorder holds all of it,
-    and re-runs a run its recorder lost records of (docs/faults.md)."""
+    first, so a recorder killed after it keeps them) or a gap is seen, and again every
+    ``PERIOD_S`` (a BS that matched late, or missed one, still learns it). The BS ends a run
+    only once its recorder holds all of it, and re-runs a run its recorder lost records of
+    (docs/faults.md)."""
 
     PERIOD_S = 0.2
 
@@ -336,7 +340,7 @@ class _Progress:
                                     graph_topics.RECORDER_PROGRESS, PROGRESS_QOS)
         self._send = raw_publish(pub)
         self._pub = pub
-        node.create_timer(self.PERIOD_S, self.publish,
+        node.create_timer(self.PERIOD_S, lambda: self.publish(again=True),
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _values(self, data: bytes, at: list[int]) -> list[float] | None:
@@ -375,13 +379,13 @@ class _Progress:
                               r.count >= self._end):
             self.publish()
 
-    def publish(self) -> None:
+    def publish(self, again: bool = False) -> None:
         x, r = self.x2, self.relay
         if not self._same() or x.run < 0:
             return
         values = (x.run, x.attempt, float(x.count), float(r.count),
                   1.0 if x.gap or r.gap else 0.0)
-        if values == self._sent:
+        if values == self._sent and not again:
             return
         if self._end > 0 and x.count >= self._end and r.count >= self._end:
             self.node.bag.flush()   # the run's records in the file before the BS goes on
