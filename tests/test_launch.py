@@ -6,6 +6,7 @@ launcher recovers and every reader opens."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -35,6 +36,7 @@ class Launcher:
         env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the launcher sets it for its nodes
         self.shm_before = shm_files()
         self.shm_of_nodes: set[str] = set()
+        self.install, self.domain_arg = str(install), f"ROS_DOMAIN_ID={domain_id}"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "unvail.cli", "launch", *args, "--seed", str(SEED),
              "--domain-id", str(domain_id), "--install-base", str(install), "--grace", "10"],
@@ -85,6 +87,36 @@ class Launcher:
     def output(self) -> str:
         return "\n".join(self.lines)
 
+    def node_pids(self) -> set[int]:
+        """Every node process the launcher said it started or restarted."""
+        pids: set[int] = set()
+        for line in list(self.lines):
+            if line.startswith("launched "):
+                pids |= {int(m[1]) for m in re.finditer(r"\w+ pid (\d+)", line)}
+            pids |= {int(m[1]) for m in re.finditer(r"restarted as pid (\d+)", line)}
+        return pids
+
+    def stop_everything(self) -> None:
+        """A test that failed mid-launch: stop the launcher as Ctrl-C would (it stops its
+        nodes), and if it does not end, kill it and every node's process group: no node
+        may outlive its test (each node leads its own group)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for pid in self.node_pids():
+            try:   # still one of this launch's nodes (a pid is reused once it is gone)
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if self.domain_arg.encode() in cmdline or self.install.encode() in cmdline:
+                for kill in (os.killpg, os.kill):
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        kill(pid, signal.SIGKILL)
+
 
 def _gone(pid: int) -> bool:
     """The process and its process group (each node leads its own) no longer exist."""
@@ -109,9 +141,7 @@ def launch(colcon_install: Path, ros_domain_id: int,
 
     yield start
     for launcher in started:  # a failed test still leaves nothing behind
-        if launcher.proc.poll() is None:
-            launcher.proc.kill()
-            launcher.proc.wait()
+        launcher.stop_everything()
 
 
 def test_launch_equals_direct_engine(launch: Callable[..., Launcher], tiny_config: Path,
