@@ -194,3 +194,29 @@ def test_run_with_missing_records_is_refused(direct, tmp_path: Path) -> None:
     with pytest.raises(BagContentError, match=r"run 0 \(attempt 1\) misses its "
                                               r"/x2/scheduling records of events 150\.\.169"):
         samples_from_bags([torn])
+
+
+def test_a_recorder_killed_before_it_wrote_anything(direct, tmp_path: Path) -> None:
+    from unvail.bags.recover import recover_bag
+
+    bag, messages = direct
+    want = samples_from_bags([bag])
+    # GIVEN a recording of three bags whose middle one's recorder was killed at once: its
+    # .mcap is empty (not even the magic reached the file)
+    first = _write(tmp_path / "bag", messages[:len(messages) // 2], recording="rec")
+    empty = tmp_path / "bag_1"
+    empty.mkdir()
+    (empty / "bag_1.mcap").write_bytes(b"")
+    last = _write(tmp_path / "bag_2", _with_attempt(messages, run=1, attempt=2.0),
+                  recording="rec")
+    # WHEN it is recovered as the launcher does (with the recording's custom_data)
+    report = recover_bag(empty, custom_data=bag_custom_data(CFG, engine="graph",
+                                                            recording="rec"))
+    # THEN it is a closed bag of no message, its torn original kept beside it
+    assert report.messages == 0 and (empty / "metadata.yaml").is_file()
+    assert (empty / "bag_1.mcap.torn").is_file()
+    # AND the three convert to the undisturbed data set (the empty one adds nothing)
+    assert _equal(samples_from_bags([first, empty, last]), want)
+    # AND alone it is refused, saying what it lacks
+    with pytest.raises(BagContentError, match="has no /x2/scheduling messages"):
+        samples_from_bags([empty])

@@ -272,7 +272,12 @@ def scan_mcap(path: Path, on_messages: Any = None, *, skim: bool = False) -> Tor
     size = path.stat().st_size
     scan = TornScan(path=path, size=size)
     with path.open("rb") as f:
-        if f.read(len(MAGIC)) != MAGIC:
+        head = f.read(len(MAGIC))
+        if head != MAGIC and size < len(MAGIC) and MAGIC.startswith(head):
+            # killed before even its magic reached the file: a bag that holds nothing
+            scan.torn_at = 0   # (lost_bytes: the size)
+            return scan
+        if head != MAGIC:
             raise BagReadError(f"{path} is not an MCAP file (no MCAP magic at its start)")
         if size >= 2 * len(MAGIC) + 9:
             f.seek(size - len(MAGIC))

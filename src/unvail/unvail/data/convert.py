@@ -175,7 +175,8 @@ class _Bag:
         }
 
 
-def _open_bag(bag: str | Path, scenario: ScenarioConfig | None) -> _Bag:
+def _open_bag(bag: str | Path, scenario: ScenarioConfig | None, *,
+              may_be_empty: bool = False) -> _Bag:
     p = Path(bag)
     files = bag_files(p)
     summaries = [read_mcap_summary(f) for f in files]
@@ -194,7 +195,10 @@ def _open_bag(bag: str | Path, scenario: ScenarioConfig | None) -> _Bag:
             counts[t] = counts.get(t, 0) + n
         for ch in summary.channels.values():
             types[ch.topic] = ch.schema
+    empty = may_be_empty and not any(counts.get(t, 0) for t in (topics.X2, topics.RELAY))
     for t in (topics.X2, topics.RELAY):
+        if empty:
+            break
         if counts.get(t, 0) == 0:
             found = ", ".join(sorted(counts)) or "none"
             raise BagContentError(
@@ -203,7 +207,8 @@ def _open_bag(bag: str | Path, scenario: ScenarioConfig | None) -> _Bag:
         if types.get(t) != topics.FLOAT64_MULTI_ARRAY:
             raise BagContentError(f"bag {p}: topic {t} has type {types.get(t)!r}, expected "
                                   f"{topics.FLOAT64_MULTI_ARRAY}")
-    return _Bag(p, files, summaries, s, custom, counts[topics.X2], counts[topics.RELAY])
+    return _Bag(p, files, summaries, s, custom, counts.get(topics.X2, 0),
+                counts.get(topics.RELAY, 0))
 
 
 class _Columns:
@@ -494,7 +499,14 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
     check_label(label)
     if not bags:
         raise BagContentError("no bag given; give one or more bag folders or .mcap files")
-    opened = [_open_bag(b, scenario) for b in bags]
+    # A bag of a recording that holds nothing (a recorder killed before it wrote anything,
+    # its bag recovered empty) is skipped beside the others of its recording.
+    opened = [_open_bag(b, scenario, may_be_empty=True) for b in bags]
+    for group in _group_recordings(opened):
+        members = [opened[i] for i in group]
+        if all(m.x2_count == 0 and m.relay_count == 0 for m in members):
+            _open_bag(members[0].path, scenario)   # raises: no record a data set needs
+    opened = [b for b in opened if b.x2_count or b.relay_count]
     first = opened[0]
     for b in opened[1:]:
         for what in ("ue_count", "queue_limit", "sector_count"):
