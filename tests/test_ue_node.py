@@ -88,5 +88,12 @@ def test_records_of_an_older_attempt_are_never_acted_on(context: object) -> None
         ue.on_grant(grant(0, 3, 0, 2, 5.02, 1, 2, 0))
         ue.on_poll(poll(0, 3, 0, 3, 5.03, 1, 0.0))
         assert len(sent) == before + 1 and ue.fence.stale == 5
+        # AND records of attempt 2 handed again (history given to a reader matched anew): its
+        # first poll, and the grant already served, change nothing
+        queue = list(ue.model.queue)
+        ue.on_poll(poll(0, 2, 0, 0, 5.0, 1, 0.0))
+        ue.on_grant(grant(0, 2, 0, 1, 5.01, 1, 2, 0))
+        assert len(sent) == before + 1 and list(ue.model.queue) == queue
+        assert ue.fence.stale == 7
     finally:
         ue.destroy_node()

@@ -37,12 +37,14 @@ class AttemptFence:
         """The newest attempt of ``run`` seen here (0: none)."""
         return self._newest.get(run, 0.0)
 
-    def enter(self, run: float, attempt: float) -> bool:
+    def enter(self, run: float, attempt: float, current: tuple[float, float]) -> bool:
         """A run's first record (event 0) of ``attempt``: whether the node starts it (rebuilds
-        its state for the run from the seed). ``False`` (and counted stale) if a newer attempt
-        of the run was seen. The same attempt again is entered again: a BS started anew on a
-        graph that ran before re-sends attempt 1 of its first run."""
-        if attempt < self._newest.get(run, 0.0):
+        its state for the run from the seed), the node being in ``current`` (run, attempt).
+        ``False`` (and counted stale) if a newer attempt of the run was seen, or if it is the
+        attempt the node is in (its first record handed again: transient-local history a
+        reader matched anew is given). The newest attempt of *another* run is entered again:
+        a BS started anew on a graph that ran before sends attempt 1 of its first run."""
+        if attempt < self._newest.get(run, 0.0) or (run, attempt) == current:
             self.stale += 1
             if self._logger is not None:
                 self._logger.warning(

@@ -68,6 +68,7 @@ class UavNode(Node):
         #: the attempt of ``run`` the UAV is in (records of another one are stale)
         self.attempt = 0.0
         self._run_f = -1.0   # ``run`` as decoded, for the per-record comparison
+        self._decided = 0.0
         self.ue_sectors: tuple[int, ...] = ()
         self._initial_battery = 0.0
         self._pending: tuple[float, float, float, float, float, int, Action] | None = None
@@ -111,6 +112,7 @@ class UavNode(Node):
     def _start_run(self, run: int, attempt: float, sectors: tuple[int, ...]) -> None:
         s = self.scenario
         self.run, self._run_f, self.attempt = run, float(run), attempt
+        self._decided = 0.0   # the last event decided in this attempt (see on_x2)
         self.ue_sectors = sectors
         self.uav = UavModel(scenario=s, ue_sectors=sectors,
                             rng=rngs.stream(s.seed, run, rngs.BATTERY))
@@ -122,12 +124,14 @@ class UavNode(Node):
         v = self._unpack_x2(data)
         run_f, attempt, frame_f, event_f, t = v[0], v[1], v[2], v[3], v[4]
         if event_f == 0:   # an attempt's first record: enter it unless a newer one was seen
-            if not self.fence.enter(run_f, attempt):
+            if not self.fence.enter(run_f, attempt, (self._run_f, self.attempt)):
                 return
             self._start_run(int(run_f), attempt, tuple(map(int, v[self._sectors])))
-        elif attempt != self.attempt or run_f != self._run_f:
-            self.fence.drop()   # of an aborted attempt, or of one this process never began
+        elif attempt != self.attempt or run_f != self._run_f or event_f <= self._decided:
+            # of an aborted attempt, of one this process never began, or handed again
+            self.fence.drop()
             return
+        self._decided = event_f
         self._set_time(run_f, t)
         uav = self.uav
         assert uav is not None

@@ -74,6 +74,7 @@ class UeNode(Node):
         #: the attempt of ``run`` this UE is in (records of another one are stale)
         self.attempt = 0.0
         self._run_f = -1.0   # ``run`` as decoded, for the per-record comparison
+        self._polled, self._granted = 0.0, -1.0
         i = self.ue_id
         self._events_per_frame = self.scenario.events_per_frame
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
@@ -111,6 +112,9 @@ class UeNode(Node):
     def _start_run(self, run: int, attempt: float) -> None:
         s, i = self.scenario, self.ue_id
         self.run, self._run_f, self.attempt = run, float(run), attempt
+        # the last event polled and granted in this attempt: a record of an event not after
+        # it is one handed again (history given to a reader matched anew), never acted on
+        self._polled, self._granted = 0.0, -1.0
         self._pops.clear()
         self.model = UeModel(ue_id=i, arrival_rate=self.arrival_rate, sector=self.sector,
                              queue_limit=s.queue_limit, packets_per_frame=s.packets_per_frame,
@@ -125,12 +129,14 @@ class UeNode(Node):
     def on_poll(self, data: bytes) -> None:
         run_f, attempt, frame_f, event_f, t, report_pose = self._unpack_poll(data)
         if event_f == 0:   # an attempt's first record: enter it unless a newer one was seen
-            if not self.fence.enter(run_f, attempt):
+            if not self.fence.enter(run_f, attempt, (self._run_f, self.attempt)):
                 return
             self._start_run(int(run_f), attempt)
-        elif attempt != self.attempt or run_f != self._run_f:
-            self.fence.drop()   # of an aborted attempt, or of one this process never began
+        elif attempt != self.attempt or run_f != self._run_f or event_f <= self._polled:
+            # of an aborted attempt, of one this process never began, or handed again
+            self.fence.drop()
             return
+        self._polled = event_f
         self._set_time(run_f, t)
         model = self.model
         assert model is not None
@@ -152,11 +158,13 @@ class UeNode(Node):
 
     def on_grant(self, data: bytes) -> None:
         run_f, attempt, frame_f, event_f, t = self._unpack_grant(data)
-        if attempt != self.attempt or run_f != self._run_f or self.model is None:
+        if attempt != self.attempt or run_f != self._run_f or self.model is None or \
+                event_f <= self._granted:
             # A grant of an aborted attempt: late, or history a restarted UE is handed by the
             # UAV's transient-local writer (docs/faults.md). Never served.
             self.fence.drop()
             return
+        self._granted = event_f
         self._set_time(run_f, t)
         demand = self.model.serve()
         if demand is None:
