@@ -20,7 +20,8 @@ from .errors import BagError, BagReadError
 from .mcap import McapSummary
 
 __all__ = ["SCENARIO_KEY", "VERSION_KEY", "ENGINE_KEY", "TELEMETRY_PERIOD_KEY", "RECORDING_KEY",
-           "bag_custom_data", "scenario_from_custom_data", "bag_files", "bag_custom_data_of"]
+           "bag_custom_data", "recording_groups", "scenario_from_custom_data", "bag_files",
+           "bag_custom_data_of"]
 
 SCENARIO_KEY = "unvail.scenario"
 VERSION_KEY = "unvail.version"
@@ -46,6 +47,23 @@ def bag_custom_data(scenario: ScenarioConfig, *, engine: str,
     if recording:
         out[RECORDING_KEY] = recording
     return out
+
+
+def recording_groups(custom_data: Sequence[Mapping[str, str]]) -> list[list[int]]:
+    """Indices of bags by recording: bags whose ``custom_data`` name the same recording (a
+    recorder restarted into a new bag) form one group, in the order given; every other bag is
+    a group of its own."""
+    groups: list[list[int]] = []
+    by_name: dict[str, list[int]] = {}
+    for i, data in enumerate(custom_data):
+        name = data.get(RECORDING_KEY, "")
+        if name and name in by_name:
+            by_name[name].append(i)
+            continue
+        groups.append([i])
+        if name:
+            by_name[name] = groups[-1]
+    return groups
 
 
 def scenario_from_custom_data(custom_data: Mapping[str, str] | None,

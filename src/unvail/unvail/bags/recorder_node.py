@@ -326,6 +326,7 @@ class _Progress:
         self.x2, self.relay = _Coverage(), _Coverage()
         self._end = -1     # events of the run being recorded, once its last relay is in
         self._sent: tuple[float, ...] = ()
+        self._flushed: tuple[float, ...] = ()   # (run, attempt) whose chunk was written
         x2 = graph_topics.Record(graph_topics.X2, graph_topics.x2_fields(scenario.ue_count))
         relay = graph_topics.Record(graph_topics.RELAY, graph_topics.RELAY_FIELDS)
         d = RecordCodec(x2).data_offset
@@ -387,8 +388,12 @@ class _Progress:
                   1.0 if x.gap or r.gap else 0.0)
         if values == self._sent and not again:
             return
-        if self._end > 0 and x.count >= self._end and r.count >= self._end:
-            self.node.bag.flush()   # the run's records in the file before the BS goes on
+        if self._end > 0 and x.count >= self._end and r.count >= self._end and \
+                self._flushed != values[:2]:
+            # the run's records in the file before the BS goes on; once per attempt, at the
+            # record that completed it (chunk ends follow the records, not the clock)
+            self.node.bag.flush()
+            self._flushed = values[:2]
         self._sent = values
         self._send(self._pack(*values))
 

@@ -43,6 +43,7 @@ from ..bags.files import (
     VERSION_KEY,
     bag_custom_data_of,
     bag_files,
+    recording_groups,
     scenario_from_custom_data,
 )
 from ..bags.mcap import (
@@ -413,23 +414,6 @@ def _choose_record(records: tuple[topics.Record, ...], buf: np.ndarray,
     return records[0]
 
 
-def _group_recordings(opened: list[_Bag]) -> list[list[int]]:
-    """Indices of ``opened`` by recording: bags that name the same recording in their
-    ``custom_data`` (a recorder restarted into a new bag) form one group, in the order given;
-    every other bag is a group of its own."""
-    groups: list[list[int]] = []
-    by_name: dict[str, list[int]] = {}
-    for i, b in enumerate(opened):
-        name = b.custom_data.get(RECORDING_KEY, "")
-        if name and name in by_name:
-            by_name[name].append(i)
-            continue
-        groups.append([i])
-        if name:
-            by_name[name] = groups[-1]
-    return groups
-
-
 def _attempt_of_runs(cols: _Columns) -> dict[int, int]:
     """The attempt each run kept (0: a bag from before the attempt field)."""
     runs, first = np.unique(cols.key >> 32, return_index=True)
@@ -502,7 +486,7 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
     # A bag of a recording that holds nothing (a recorder killed before it wrote anything,
     # its bag recovered empty) is skipped beside the others of its recording.
     opened = [_open_bag(b, scenario, may_be_empty=True) for b in bags]
-    for group in _group_recordings(opened):
+    for group in recording_groups([b.custom_data for b in opened]):
         members = [opened[i] for i in group]
         if all(m.x2_count == 0 and m.relay_count == 0 for m in members):
             _open_bag(members[0].path, scenario)   # raises: no record a data set needs
@@ -528,7 +512,7 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
     at = 0
     bar = _progress(sum(b.message_count for b in opened), progress)
     try:
-        for group in _group_recordings(opened):
+        for group in recording_groups([b.custom_data for b in opened]):
             members = [opened[i] for i in group]
             streamed = [_stream_bag(b, bar.update) for b in members]
             xc = _Columns.merged([x for x, _ in streamed])
