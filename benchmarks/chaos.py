@@ -535,6 +535,7 @@ class Trial:
                     self._missed("the trial was stopped first")
                     if self.stop.is_set():
                         return None, "interrupted"
+                    self._dump_stacks()
                     return None, f"hang: no exit within {self.deadline:.0f} s"
                 self._faults(now)
                 time.sleep(_POLL_S)
@@ -543,6 +544,15 @@ class Trial:
         finally:
             if self.proc.poll() is None:  # a hang, a stop request or an exception
                 self.kill()
+
+    def _dump_stacks(self) -> None:
+        """A hung trial: ask every node for its threads' Python stacks (SIGUSR1,
+        ``unvail_ros.node_main``), which land in its log, before it is killed."""
+        for pid in _domain_processes(self.domain_id, str(self.install), self.boot_t0):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGCONT)
+                os.kill(pid, signal.SIGUSR1)
+        time.sleep(1.0)   # (not synchronisation: time for the dumps before the kill)
 
     def kill(self) -> list[int]:
         """Kill the launcher (if it still runs) and every node process of this trial (found

@@ -43,6 +43,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         stop.append(signum)
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # SIGUSR1 prints every thread's Python stack to stderr (the node's log) and goes on: what
+    # a node that hangs is doing (the chaos runner sends it before it kills a hung trial).
+    import faulthandler
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: Node | None = None
     code = 0
