@@ -183,32 +183,24 @@ class BagRecorderNode(Node):
         log_time = log_time_function(name, msgtype, self.n, span=run_span(self.scenario))
         write = self.bag.write
         now = self.get_clock().now
+        if log_time is None:
+            def write_one(data: bytes) -> None:
+                write(conn, now().nanoseconds, data)
+        else:
+            def write_one(data: bytes) -> None:
+                try:
+                    ns = log_time(data)
+                except Exception:  # a foreign message on a known topic name
+                    ns = now().nanoseconds
+                write(conn, ns, data)
+
+        callback = write_one
         coverage = self._coverage.get(name) if msgtype == graph_topics.FLOAT64_MULTI_ARRAY \
             else None
         if coverage is not None and log_time is not None:
-            def callback(data: bytes) -> None:
-                try:
-                    ns = log_time(data)
-                except Exception:  # a foreign message on a known topic name
-                    ns = now().nanoseconds
-                write(conn, ns, data)
+            def callback(data: bytes) -> None:   # /x2/scheduling, /uav/relay: what it holds
+                write_one(data)
                 coverage(data)
-
-            self._subs.append(self.create_subscription(
-                graph_topics.msg_class(msgtype), name, callback, subscription_qos(qos),
-                raw=True))
-            return
-
-        if log_time is None:
-            def callback(data: bytes) -> None:
-                write(conn, now().nanoseconds, data)
-        else:
-            def callback(data: bytes) -> None:
-                try:
-                    ns = log_time(data)
-                except Exception:  # a foreign message on a known topic name
-                    ns = now().nanoseconds
-                write(conn, ns, data)
 
         self._subs.append(self.create_subscription(graph_topics.msg_class(msgtype), name,
                                                    callback, subscription_qos(qos), raw=True))

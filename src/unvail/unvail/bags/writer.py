@@ -58,6 +58,8 @@ BAG_VERSION: Final = 9
 
 #: Given a message's CDR bytes, its log time in nanoseconds.
 LogTime = Callable[[bytes], int]
+#: The attempt of every record the direct engine writes: it runs each run once, no fault.
+_ATTEMPT = 1
 
 
 def check_new_bag_path(path: Path) -> None:
@@ -318,7 +320,7 @@ class DirectBagWriter:
 
     def event(self, record: EventRecord, drops: tuple[int, ...]) -> None:
         """Write one event's messages: what the BS, the UEs and the UAV publish for it (every
-        record of attempt 1: the direct engine has no faults to re-run after)."""
+        record of attempt ``_ATTEMPT``: the direct engine has no faults to re-run after)."""
         if record.run != self._run:
             self.start_run(record.run)
         write, span = self._write, self._span
@@ -339,19 +341,20 @@ class DirectBagWriter:
             if not (every or ue.next_arrival < t):
                 continue
             ue.advance_to(t)
-            write(self._c_poll[i], ns, self._poll((run, 1, frame, event, t, i, report_pose)))
+            write(self._c_poll[i], ns,
+                  self._poll((run, _ATTEMPT, frame, event, t, i, report_pose)))
             write(self._c_bsr[i], ns, self._bsr(
-                (run, 1, frame, event, t, i, q[i], drops[i], generated, sectors[i],
+                (run, _ATTEMPT, frame, event, t, i, q[i], drops[i], generated, sectors[i],
                  ue.next_arrival)))
             if telemetry:
                 x, y = self._mobility[i].advance_to(t)
                 write(self._c_ue_pose[i], ns, ue_pose(run, t, x, y, span=span))
         # BS: X2 scheduling information
-        write(self._c_x2, ns, self._x2((run, 1, frame, event, t, self.n, *q, *sectors,
+        write(self._c_x2, ns, self._x2((run, _ATTEMPT, frame, event, t, self.n, *q, *sectors,
                                         record.dropped)))
         # UAV: grant, telemetry after the act
         k = record.ue
-        write(self._c_grant[k], ns, self._grant((run, 1, frame, event, t, k, record.move,
+        write(self._c_grant[k], ns, self._grant((run, _ATTEMPT, frame, event, t, k, record.move,
                                                  record.uav_sector)))
         if telemetry:
             write(self._c_uav_pose, ns, uav_pose(self.scenario, run, t, record.uav_sector,
@@ -361,9 +364,9 @@ class DirectBagWriter:
         # UE k: uplink; UAV: relay
         delivered = 1.0 if record.delivered else 0.0
         write(self._c_uplink[k], ns, self._uplink(
-            (run, 1, frame, event, t, k, delivered, record.service_demand)))
+            (run, _ATTEMPT, frame, event, t, k, delivered, record.service_demand)))
         write(self._c_relay, ns, self._relay(
-            (run, 1, frame, event, t, k, record.move, record.active_ue,
+            (run, _ATTEMPT, frame, event, t, k, record.move, record.active_ue,
              record.uav_sector_before, record.uav_sector, record.distance, delivered,
              record.service_demand, record.service_time, record.energy,
              1.0 if k != record.active_ue else 0.0, record.battery)))
