@@ -322,6 +322,12 @@ class Tail:
         return [line.decode(errors="replace") for line in lines]
 
 
+#: The runner's domain ids: above the test suite's (tests/conftest.py: 1..100), so a chaos run
+#: beside ``make test`` never shares a domain with a test (both draw ids free at the moment they
+#: look, and a test's id is taken only when it starts).
+DEFAULT_DOMAIN_IDS = (150, 230)
+
+
 class DomainIds:
     """A fresh ``ROS_DOMAIN_ID`` per trial: the next id of ``span`` (round robin) that no
     running trial holds and no process on this host uses, or with no span one no process
@@ -783,9 +789,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=1, help="trials at once")
     p.add_argument("--deadline", type=float, default=DEADLINE_S,
                    help="seconds a launch may take before the trial counts as a hang")
-    p.add_argument("--domain-ids", type=_span, default=None,
-                   help="LO:HI ROS domain ids to use, one per trial in turn (default: any "
-                        "free one)")
+    p.add_argument("--domain-ids", type=_span, default=DEFAULT_DOMAIN_IDS,
+                   help="LO:HI ROS domain ids to use, one per trial in turn (default: "
+                        f"{DEFAULT_DOMAIN_IDS[0]}:{DEFAULT_DOMAIN_IDS[1]}, above the test "
+                        "suite's 1..100, so chaos and make test can run at once)")
     p.add_argument("--install-base", type=Path, default=None,
                    help="colcon install of the nodes (default: a cached build of src/)")
     p.add_argument("--keep-bags", action="store_true", help="keep the bags of ok trials")

@@ -44,6 +44,7 @@ from unvail_model.output import FramesWriter
 from unvail_model.summary import Failure, RunStatus, write_summary
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec, encode_clock, raw_publish
+from unvail_ros.graph_node import GraphNode
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare_scenario
 from unvail_ros.qos import CLOCK_QOS, LIVELINESS_QOS, PROTOCOL_QOS, TELEMETRY_QOS
@@ -60,11 +61,7 @@ __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
            "EXIT_INCONSISTENT"]
 
 
-def _ignore(msg: Any) -> None:
-    """The liveliness topics' messages carry nothing (their DDS liveliness is the point)."""
-
-
-class BsNode(Node):
+class BsNode(GraphNode):
     """Drives the lockstep graph. ``done`` completes when every run has ended."""
 
     def __init__(self, *, node_name: str = "bs", context: Context | None = None,
@@ -149,19 +146,19 @@ class BsNode(Node):
         self._last_sector = 0.0
         self._last_battery = 0.0
         self._bsr_subs = [
-            self.create_subscription(
-                fma, topics.bsr_topic(i), self._make_bsr_cb(i), PROTOCOL_QOS, raw=True,
-                event_callbacks=self._watch.protocol_events(f"ue_{i}")) for i in range(n)]
+            self.create_subscription(fma, topics.bsr_topic(i), self._make_bsr_cb(i),
+                                     PROTOCOL_QOS, raw=True) for i in range(n)]
         self._bsr_callbacks = [sub.callback for sub in self._bsr_subs]
-        self._relay_sub = self.create_subscription(
-            fma, topics.RELAY, self.on_relay, PROTOCOL_QOS, raw=True,
-            event_callbacks=self._watch.protocol_events("uav"))
-        # The nodes' liveliness writers (unvail_ros.alive): how the BS knows they live.
-        self._alive_subs = [
-            self.create_subscription(topics.msg_class(topics.EMPTY), peer.alive_topic,
-                                     _ignore, LIVELINESS_QOS,
-                                     event_callbacks=self._watch.liveliness_events(key))
-            for key, peer in self._watch.peers.items()]
+        self._relay_sub = self.create_subscription(fma, topics.RELAY, self.on_relay,
+                                                   PROTOCOL_QOS, raw=True)
+        # The nodes' heartbeats (unvail_ros.alive) and answer topics: how the BS knows they
+        # live and whether they were restarted (unvail_bs.faults).
+        answers = {f"ue_{i}": sub for i, sub in enumerate(self._bsr_subs)}
+        answers["uav"] = self._relay_sub
+        for key, peer in self._watch.peers.items():
+            self._watch.bind(key, answers.get(key), self.create_subscription(
+                topics.msg_class(topics.EMPTY), peer.alive_topic, self._watch.heartbeat(key),
+                LIVELINESS_QOS))
         # What the recorder holds (unvail_bs.recording): a run ends only once it holds all
         # of the run's last attempt.
         self._recording: RecorderConfirmation | None = None
@@ -331,6 +328,7 @@ class BsNode(Node):
         stale = self.stale
         limit = float(self.scenario.queue_limit)
         per_frame = float(self.scenario.packets_per_frame)
+        restarted, key = self._watch.restarted, f"ue_{i}"
 
         def on_bsr(data: bytes) -> None:
             run_f, attempt, event_f, q, dropped, generated, sector, na = unpack(data)
@@ -340,8 +338,8 @@ class BsNode(Node):
                 # a process is handed), or late (docs/faults.md).
                 stale["bsr"] += 1
                 return
-            if answered[i]:   # a poll for the position only (not awaited), or repeated
-                return
+            if answered[i] or restarted(key):   # not awaited (a poll for the position
+                return                              # only), repeated, or of a new process
             # What an answer of this UE must be, from what the BS knows (the mirror): the
             # queue only grows between polls (arrivals), and only to the limit, full when it
             # drops; every frame adds packets_per_frame packets; the sector stays.
@@ -369,6 +367,8 @@ class BsNode(Node):
         if self._waiting or event_f != index[3] or attempt != index[1] or run != index[0]:
             # not the answer to this event's X2 (of an aborted attempt, or repeated)
             self.stale["relay"] += 1
+            return
+        if self._watch.restarted("uav"):   # the answer of a new UAV process: not taken
             return
         was_delivered = delivered > 0.5
         # What the relay must be: a packet exactly when the served UE's buffer (the mirror,

@@ -3,18 +3,22 @@
 The lockstep graph stops as soon as one node stops answering; nothing in the protocol itself
 would say so. ``FaultWatch`` watches three things, none of them per event:
 
-- **DDS liveliness** of each node's liveliness writer (``unvail_ros.alive``: ``/ue_<i>/alive``,
-  ``/uav/alive``, ``/recorder/alive``; automatic liveliness, lease ``LIVELINESS_LEASE_S``). A
-  process killed (``kill -9``) or stopped (``kill -STOP``) loses it within about a lease; it
-  comes back when the process continues or a new one starts.
-- **Matches**: a *new* writer of a protocol topic the BS reads (``/ue_<i>/bsr``,
-  ``/uav/relay``) during a run is a restarted node (the match always comes before its first
-  message on that reader, so no answer of it is taken for the old one's).
+- **Heartbeats** on each node's liveliness topic (``unvail_ros.alive``: ``/ue_<i>/alive``,
+  ``/uav/alive``, ``/recorder/alive``; one every ``ASSERT_PERIOD_S``). A node whose last
+  heartbeat is older than ``LIVELINESS_LEASE_S``, or whose liveliness writer left the graph, is
+  lost: a process killed (``kill -9``) or stopped (``kill -STOP``) stops beating; it is alive
+  again at its next heartbeat, when it continues or a new process starts.
+- **Matched writers**: a *new* writer of the topic a node answers on (``/ue_<i>/bsr``,
+  ``/uav/relay``; a recorder's liveliness topic) is a restarted node. The BS counts the writers
+  matched to its reader at every look and before it takes an answer, so an answer of a new
+  process is never taken for the old one's.
+- No DDS status events: with the pinned rmw_fastrtps, taking one can deadlock the process
+  (``unvail_ros.graph_node``). Heartbeats and matched counts take no event mutex.
 - **A wall-clock bound on the lockstep wait**: a steady timer looks every ``TICK_S`` at the
   event the BS is in and what it still waits for; after ``response_timeout`` seconds without
   progress it logs the node it waits for, with run, frame and event.
 - A **recorder** (``extra_subscribers``) is watched like the others once the BS has seen its
-  liveliness writer alive; a foreign extra subscriber without one is not watched. (Reliable
+  heartbeat; a foreign extra subscriber without one is not watched. (Reliable
   acknowledgements of the BS's writers were tried for it and do not work: Fast DDS readers
   acknowledge in answer to heartbeats, a few per second, so "everything acknowledged" is
   rarely true even of a healthy recorder.)
@@ -41,10 +45,10 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
 
 from unvail_model.summary import Failure
 from unvail_ros import topics
+from unvail_ros.qos import LIVELINESS_LEASE_S
 
 if TYPE_CHECKING:
     from .bs_node import BsNode
@@ -63,21 +67,26 @@ TICK_S = 0.1
 #: A gap between two looks longer than this: the BS itself did not run (it was stopped, or
 #: the machine starved it); that time is not counted as the graph's silence.
 _TICK_GAP_S = 1.0
+#: After such a gap each node gets this long to be heard again before it counts as lost.
+ASSERT_GRACE_S = LIVELINESS_LEASE_S / 2
 
 class Peer:
-    """A node the BS depends on, as far as DDS tells: its liveliness and whether it was lost."""
+    """A node the BS depends on, as far as its heartbeats and matches tell."""
 
-    __slots__ = ("key", "name", "topic", "alive_topic", "alive", "not_alive", "lost_at",
-                 "cause", "seen", "matched")
+    __slots__ = ("key", "name", "topic", "alive_topic", "alive", "lost_at", "cause", "seen",
+                 "matched", "beat_at", "writers", "answers", "beats")
 
     def __init__(self, key: str, name: str, topic: str, alive_topic: str) -> None:
         self.key, self.name, self.topic, self.alive_topic = key, name, topic, alive_topic
-        self.alive = 0           # alive writers of ``alive_topic`` (liveliness events)
-        self.not_alive = 0       # writers whose lease lapsed (a dead one stays until removed)
+        self.alive = False       # whether its last heartbeat is within the lease
         self.matched = False     # whether a writer of ``topic`` was ever matched
         self.lost_at: float | None = None   # when it was lost (monotonic), while it is
         self.cause = ""
-        self.seen = False        # whether a writer of ``alive_topic`` was ever alive
+        self.seen = False        # whether a heartbeat of it ever came
+        self.beat_at = 0.0       # when its last heartbeat came (monotonic)
+        self.writers = 0         # writers of ``topic`` matched at the last look
+        self.answers: Any = None  # the BS's subscription to ``topic`` (bound by the BS)
+        self.beats: Any = None    # the BS's subscription to ``alive_topic``
 
 
 class FaultWatch:
@@ -110,47 +119,56 @@ class FaultWatch:
         self._stall_logged = False
         self._timer: Any = None
 
-    # -- DDS events ----------------------------------------------------------------------------
-    def liveliness_events(self, key: str) -> SubscriptionEventCallbacks:
-        """Liveliness (and, for a recorder, match) events of the BS's subscription to
-        ``key``'s liveliness writer."""
+    # -- heartbeats and matches ----------------------------------------------------------------
+    def bind(self, key: str, answers: Any, beats: Any) -> None:
+        """The BS's subscriptions to ``key``'s answer topic and liveliness topic."""
+        self.peers[key].answers, self.peers[key].beats = answers, beats
+
+    def heartbeat(self, key: str) -> Any:
+        """The callback of the BS's subscription to ``key``'s liveliness topic."""
         peer = self.peers[key]
 
-        def on_liveliness(status: Any) -> None:
-            peer.alive, peer.not_alive = status.alive_count, status.not_alive_count
-            peer.seen = peer.seen or status.alive_count > 0
-            # a lease that lapsed, or the last writer gone (a node that exited mid-run)
-            if status.alive_count_change < 0 and (status.not_alive_count_change > 0 or
-                                                  status.alive_count == 0):
-                self.lost(peer, f"lost its DDS liveliness on {peer.alive_topic} (process "
-                          "killed or stopped)")
-            elif status.alive_count_change > 0 and self.held:
-                self.bs.get_logger().info(f"{peer.name} is alive again on {peer.alive_topic}")
+        def on_heartbeat(msg: Any) -> None:
+            peer.beat_at = time.monotonic()
+            peer.seen = True
+            if not peer.alive:
+                peer.alive = True
+                if self.held:
+                    self.bs.get_logger().info(f"{peer.name} is alive again on {peer.alive_topic}")
 
-        if key != "recorder":
-            return SubscriptionEventCallbacks(liveliness=on_liveliness)
-        return SubscriptionEventCallbacks(liveliness=on_liveliness,
-                                          matched=self._on_matched(peer))
+        return on_heartbeat
 
-    def protocol_events(self, key: str) -> SubscriptionEventCallbacks:
-        """Match events of the BS's subscription to the protocol topic ``key`` writes."""
-        return SubscriptionEventCallbacks(matched=self._on_matched(self.peers[key]))
+    def restarted(self, key: str) -> bool:
+        """Whether ``key`` was restarted since the last look: a writer of its answer topic is
+        matched that was not (then it is lost, and the graph held). The BS asks before it
+        takes an answer of ``key``: a new process's writer is matched before its first sample
+        is delivered, so its answers are never taken for the old process's."""
+        peer = self.peers[key]
+        count = (peer.answers or peer.beats).get_publisher_count()
+        if count > peer.writers and peer.matched and self.running:
+            peer.writers = count
+            self.lost(peer, f"restarted: a new process publishes {peer.topic}")
+            return True
+        peer.writers = count
+        peer.matched = peer.matched or count > 0
+        return False
 
-    def _on_matched(self, peer: Peer) -> Any:
-        def on_matched(status: Any) -> None:
-            # A writer of a node matched before: a new process of it (a first one is none).
-            if status.current_count_change > 0 and self.running and peer.matched:
-                self.lost(peer, f"restarted: a new process publishes {peer.topic}")
-            peer.matched = peer.matched or status.current_count > 0
-
-        return on_matched
+    def _look(self, now: float) -> None:
+        """Every tick: who stopped beating or left, and who was restarted."""
+        for peer in self.peers.values():
+            if peer.alive and (now - peer.beat_at > LIVELINESS_LEASE_S or
+                               peer.beats.get_publisher_count() == 0):
+                peer.alive = False
+                self.lost(peer, f"sent no heartbeat on {peer.alive_topic} for "
+                          f"{now - peer.beat_at:.1f} s (process killed, stopped or gone)")
+            self.restarted(peer.key)
 
     def not_alive(self) -> list[str]:
         """The UEs and the UAV whose liveliness writer the BS has not seen alive (start-up:
         a node that has sent its liveliness to the BS has discovered the BS, so it gets the
         BS's first messages at once; a recorder is not waited for here)."""
         return [f"{p.alive_topic}: {p.name} not alive yet" for p in self.peers.values()
-                if p.key != "recorder" and p.alive == 0]
+                if p.key != "recorder" and not p.alive]
 
     # -- life cycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -238,9 +256,13 @@ class FaultWatch:
             return
         now = time.monotonic()
         if now - self._last_tick > _TICK_GAP_S:
-            # The BS itself did not run (stopped, or starved): the graph was not silent to it.
+            # The BS itself did not run (stopped, or starved): the graph was not silent to it,
+            # and the heartbeats it did not take are no node's fault.
             self._progress_at += now - self._last_tick
+            for peer in self.peers.values():
+                peer.beat_at = max(peer.beat_at, now - ASSERT_GRACE_S)
         self._last_tick = now
+        self._look(now)
         if self.held:
             self._tick_held(now)
             return
@@ -280,7 +302,7 @@ class FaultWatch:
             self.stop()
             bs._end_run("interrupted")
             return
-        nodes_back = all(p.alive > 0 for p in self.peers.values()
+        nodes_back = all(p.alive for p in self.peers.values()
                          if p.seen or p.key != "recorder")
         # No quiet time, no settling: the re-run's attempt fences off whatever the aborted
         # one still sends (unvail_ros.attempts), so it is right however soon it starts.
@@ -305,7 +327,7 @@ class FaultWatch:
             return
         if now - since > self.rejoin_timeout:
             waiting = [p.key for p in self.peers.values()
-                       if p.lost_at is not None or (p.alive == 0 and
+                       if p.lost_at is not None or (not p.alive and
                        (p.seen or p.key != "recorder"))]
             key = ", ".join(waiting) or peer.key
             self.give_up(key, peer.topic, now - since,

@@ -1,14 +1,16 @@
-"""A node's liveliness, for the BS to watch (docs/faults.md).
+"""A node's heartbeat, for the BS to watch (docs/faults.md).
 
 Each UE, the UAV and a recorder keep one writer of ``std_msgs/Empty`` on a topic of their own
-(``topics.alive_topic``) with automatic liveliness and a lease of ``LIVELINESS_LEASE_S``, and
-publish on it every quarter lease from a steady timer. A process that is killed, stopped
-(``kill -STOP``) or hung in Python stops asserting it; the BS's reader reports the lease lapsed,
-and reports it alive again when the process continues or a new one starts.
+(``topics.alive_topic``) and publish on it every ``ASSERT_PERIOD_S`` (a quarter of
+``LIVELINESS_LEASE_S``) from a steady timer. A process that is killed, stopped (``kill -STOP``)
+or hung in Python stops beating; the BS counts it lost once its last heartbeat is older than
+the lease, and alive again at its next one (``unvail_bs.faults``). The BS reads the messages,
+not DDS liveliness events: taking a status event can deadlock a process with the pinned
+rmw_fastrtps (``unvail_ros.graph_node``).
 
 Why not the protocol writers themselves: a finite liveliness lease on them made the in-process
-graph about 45 % slower (measured: Fast DDS asserts liveliness on every write). Why publish:
-a writer that never writes was often never reported alive to the BS at all.
+graph about 45 % slower (measured: Fast DDS asserts liveliness on every write), and an answer
+is no heartbeat while the lockstep waits for another node.
 """
 
 from __future__ import annotations
@@ -23,12 +25,12 @@ from .qos import LIVELINESS_LEASE_S, LIVELINESS_QOS
 
 __all__ = ["start_alive", "ASSERT_PERIOD_S"]
 
-#: Seconds between two messages on a node's liveliness topic.
+#: Seconds between two heartbeats of a node.
 ASSERT_PERIOD_S = LIVELINESS_LEASE_S / 4
 
 
 def start_alive(node: Node, topic: str) -> tuple[Publisher, Timer]:
-    """Create ``node``'s liveliness writer on ``topic`` and the timer that asserts it."""
+    """Create ``node``'s heartbeat writer on ``topic`` and the timer that publishes on it."""
     empty = topics.msg_class(topics.EMPTY)
     pub = node.create_publisher(empty, topic, LIVELINESS_QOS)
     msg = empty()

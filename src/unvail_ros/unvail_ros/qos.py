@@ -5,11 +5,12 @@ loses a message; protocol topics are transient-local so that a reader matched a 
 gets the first message of a run. ``/clock`` is published reliably; rclpy's time sources subscribe
 best-effort (compatible), the recorder reliably.
 
-``LIVELINESS_QOS`` is the QoS of each node's liveliness writer (``unvail_ros.alive``): automatic
-liveliness with a lease of ``LIVELINESS_LEASE_S``, so the BS's liveliness events say within
-about a lease that a UE, the UAV or a recorder died (``kill -9``) or was stopped (``kill
--STOP``), and that it is back. The protocol writers keep the default (infinite) lease: a finite
-one there costs every write. See docs/faults.md.
+``LIVELINESS_QOS`` is the QoS of each node's heartbeat writer (``unvail_ros.alive``): depth 1,
+automatic liveliness with a lease of ``LIVELINESS_LEASE_S``; the BS counts a UE, the UAV or a
+recorder lost (``kill -9``, ``kill -STOP``) when its last heartbeat is older than the lease,
+and back at its next (``unvail_bs.faults``; it takes no DDS liveliness events). The protocol
+writers keep the default (infinite) lease: a finite one there costs every write. See
+docs/faults.md.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from rclpy.qos import (
 __all__ = ["PROTOCOL_QOS", "TELEMETRY_QOS", "CLOCK_QOS", "RECORDER_QOS", "LIVELINESS_LEASE_S",
            "LIVELINESS_QOS", "PROGRESS_QOS"]
 
-#: Lease of the protocol writers' automatic liveliness, wall seconds.
+#: Wall seconds after a node's last heartbeat (``unvail_ros.alive``) that it counts as lost.
 LIVELINESS_LEASE_S = 2.0
 
 PROTOCOL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,

@@ -19,12 +19,12 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from rclpy.context import Context
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec
+from unvail_ros.graph_node import GraphNode
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS
 
@@ -35,7 +35,7 @@ __all__ = ["TeleopNode", "main"]
 _COMMAND_QOS = QoSProfile(depth=10)  # reliable, volatile: what `ros2 topic pub` offers
 
 
-class TeleopNode(Node):
+class TeleopNode(GraphNode):
     """Shows the graph in a ``TeleopView`` and turns key presses into commands.
 
     ``press`` may be called from any thread (the UI's); the view is guarded by ``lock``.

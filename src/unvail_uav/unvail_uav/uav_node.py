@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import Any
 
 from rclpy.context import Context
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from unvail_model import rng as rngs
@@ -27,6 +26,7 @@ from unvail_ros import topics
 from unvail_ros.alive import start_alive
 from unvail_ros.attempts import AttemptFence
 from unvail_ros.codec import RecordCodec, raw_publish
+from unvail_ros.graph_node import GraphNode
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
@@ -36,7 +36,7 @@ from unvail_ros.telemetry import uav_battery, uav_pose
 __all__ = ["UavNode", "main"]
 
 
-class UavNode(Node):
+class UavNode(GraphNode):
     """The UAV. ``policy`` may also be passed in directly (tests, the evaluation harness)."""
 
     def __init__(self, *, node_name: str = "uav", context: Context | None = None,

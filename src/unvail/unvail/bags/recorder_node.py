@@ -28,7 +28,6 @@ from typing import Any
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
@@ -39,6 +38,7 @@ from unvail_model.errors import ConfigError
 from unvail_ros import topics as graph_topics
 from unvail_ros.alive import start_alive
 from unvail_ros.compat import drain_subscriptions
+from unvail_ros.graph_node import GraphNode
 from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import RECORDER_QOS
 
@@ -100,7 +100,7 @@ def subscription_qos(offered: list[Any]) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else RECORDER_QOS.durability)
 
 
-class BagRecorderNode(Node):
+class BagRecorderNode(GraphNode):
     """Records topics into the bag at ``bag_path`` (created here; an existing path is refused).
 
     ``scenario`` given (the in-process runner): record ``all_topics(ue_count)`` and store the
