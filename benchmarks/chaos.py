@@ -87,7 +87,7 @@ CLOSE_S = (0.0, 3.0)
 TARGET_WAIT_S = 10.0
 #: A hold logged this soon after a fault counts as the fault's (for the time to recover).
 HOLD_WINDOW_S = 5.0
-#: A SIGSTOP at least this long is surely noticed (the liveliness lease is 2 s): the BS
+#: A SIGSTOP at least this long is surely noticed (the heartbeat lease is 2 s): the BS
 #: holds the graph and re-runs, so a ``hold`` or ``rerun`` timing may follow it.
 NOTICED_STOP_S = 2.5
 DEADLINE_S = 300.0

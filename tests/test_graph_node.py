@@ -8,6 +8,7 @@ in-process graph builds it, and every endpoint and waitable of it is looked at.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -72,3 +73,35 @@ def test_no_node_of_the_graph_has_a_status_event_handler(context: Any, repo_root
             if close is not None:
                 close()
             node.destroy_node()
+
+
+def test_a_bs_without_its_graph_says_what_it_waits_for_then_gives_up(
+        context: Any, repo_root: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    # GIVEN a BS alone on its domain (no UE, no UAV), discovery_timeout a little over the
+    # interval of its waiting lines
+    from rclpy.experimental import EventsExecutor
+
+    from unvail.experiments.runner import _parameters
+    from unvail_bs.bs_node import EXIT_NOT_READY, BsNode
+    from unvail_bs.matching import WAIT_LOG_S
+    from unvail_model import scenario_from_file
+
+    scenario = scenario_from_file(repo_root / "config" / "paper.yaml")
+    bs = BsNode(context=context, parameter_overrides=_parameters(
+        scenario, discovery_timeout=WAIT_LOG_S + 1.0))
+    executor = EventsExecutor(context=context)
+    executor.add_node(bs)
+    try:
+        # WHEN it runs until it is done
+        executor.spin_until_future_complete(bs.done, timeout_sec=WAIT_LOG_S + 30)
+        # THEN it said what it waited for while it waited, and gave up naming it
+        assert bs.done.done() and bs.exit_code == EXIT_NOT_READY
+        assert bs.failure is not None and bs.failure.reason == "not_ready"
+        err = capfd.readouterr().err
+        assert re.search(r"waiting for the graph \(\d+ s of discovery_timeout 6 s\): "
+                         r"/ue_0/poll: UE 0 not subscribed;", err), err[-2000:]
+        assert "gave up waiting for the graph after 6 s" in err
+    finally:
+        executor.shutdown()
+        bs.close()
+        bs.destroy_node()

@@ -52,7 +52,7 @@ from unvail_ros.sim_time import ClockSetter
 
 from . import checks
 from .faults import EXIT_INCONSISTENT, EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
-from .matching import missing_matches
+from .matching import ReadyWait, missing_matches
 from .parameters import declare_bs_parameters
 from .recording import RecorderConfirmation
 from .session import ask_policy, restore, session_record
@@ -174,7 +174,7 @@ class BsNode(GraphNode):
         self._metrics: RunMetrics | None = None
         self._writer: FramesWriter | None = None
         self._run = self.first_run
-        self._wait_started = time.monotonic()
+        self._ready_wait = ReadyWait(self.get_logger(), self.discovery_timeout)
         self._ready_timer = self.create_timer(
             0.01, self._poll_ready, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # real_time_factor and /bs/pause (issue 10): when the next event starts
@@ -204,7 +204,7 @@ class BsNode(GraphNode):
             self.destroy_timer(self._ready_timer)
             self._begin()
             return
-        if time.monotonic() - self._wait_started > self.discovery_timeout:
+        if self._ready_wait.expired(missing):
             self._ready_timer.cancel()
             self.get_logger().error(
                 f"gave up waiting for the graph after {self.discovery_timeout:.0f} s; not "
@@ -214,7 +214,7 @@ class BsNode(GraphNode):
             topic = missing[0].split(":")[0]
             self.failure = Failure(
                 reason="not_ready", node="", topic=topic, run=-1, frame=-1, event=-1,
-                waited=round(time.monotonic() - self._wait_started, 3),
+                waited=round(self._ready_wait.waited(), 3),
                 message=f"the graph never became ready: {'; '.join(missing[:6])}")
             self._finish()
 

@@ -3,12 +3,41 @@ recorder) on every topic they must take, before a run starts or is re-run."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
 from unvail_ros import topics
 
-__all__ = ["missing_matches"]
+__all__ = ["missing_matches", "ReadyWait", "WAIT_LOG_S"]
+
+#: Seconds between two lines of the BS saying what it still waits for at start-up.
+WAIT_LOG_S = 5.0
+
+
+class ReadyWait:
+    """The BS's start-up wait (``discovery_timeout``): while the graph is not matched, a line
+    every ``WAIT_LOG_S`` seconds says what is missing, so a graph that never gets ready is
+    never silent."""
+
+    def __init__(self, logger: Any, timeout: float) -> None:
+        self._logger, self._timeout = logger, timeout
+        self._started = self._logged = time.monotonic()
+
+    def waited(self) -> float:
+        return time.monotonic() - self._started
+
+    def expired(self, missing: Sequence[str]) -> bool:
+        """Whether the wait is over (``discovery_timeout`` passed), ``missing`` being what is
+        not matched yet; logs it every ``WAIT_LOG_S`` seconds."""
+        now = time.monotonic()
+        if now - self._logged >= WAIT_LOG_S and now - self._started < self._timeout:
+            self._logged = now
+            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+            self._logger.info(f"waiting for the graph ({now - self._started:.0f} s of "
+                              f"discovery_timeout {self._timeout:g} s): "
+                              f"{'; '.join(missing[:3])}{more}")
+        return now - self._started > self._timeout
 
 
 def missing_matches(node: Any, *, ue_count: int, extra: int, poll_pubs: Sequence[Any],
