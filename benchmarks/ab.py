@@ -43,7 +43,10 @@ from unvail_model import scenario_from_file
 scenario = scenario_from_file(config).replace(runs=1, frames=frames)
 with tempfile.TemporaryDirectory(prefix="unvail-ab-") as d:
     if kind == "inprocess":
-        from unvail.experiments.runner import run_scenario
+        try:
+            from unvail.runs.runner import run_scenario
+        except ImportError:
+            from unvail.experiments.runner import run_scenario  # a revision before the rooms
         r = run_scenario(scenario, engine="graph", policy="expert", isolated=True,
                          bag=Path(d) / "bag" if bag else None)
         print(json.dumps({"events_per_second": r.events_per_second, "events": r.events}))

@@ -201,7 +201,7 @@ class References:
 
     def _compute(self, seed: int) -> Reference:
         from unvail.data.convert import samples_from_bags
-        from unvail.experiments.runner import run_scenario
+        from unvail.runs.runner import run_scenario
         from unvail_model import ExpertPolicy, scenario_from_file
 
         out = self.folder / f"seed_{seed}"

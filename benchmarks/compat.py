@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy
 from unvail_ros import compat
 

@@ -23,7 +23,7 @@ TARGET = 500_000
 
 
 def record(bag: Path, runs: int, frames: int) -> float:
-    from unvail.experiments.runner import run_scenario
+    from unvail.runs.runner import run_scenario
     from unvail_model import PAPER, ExpertPolicy
 
     start = time.perf_counter()

@@ -5,8 +5,8 @@
 
 The direct engine (``unvail_model.run_direct``, the expert, no sink: the fast loop) runs
 ``runs x frames`` frames of the scenario ``repeat`` times; the best repeat counts. The graph
-engine (``unvail.experiments.runner.run_scenario(engine="graph")``) runs a smaller size in the
-same process right after, if ``unvail.experiments.runner`` is importable; otherwise that line
+engine (``unvail.runs.runner.run_scenario(engine="graph")``) runs a smaller size in the
+same process right after, if ``unvail.runs.runner`` is importable; otherwise that line
 says why it is missing.
 Targets (issue 2): direct >= 500 000 events/s, graph >= 5 000 events/s. Always exits 0.
 """
@@ -67,12 +67,12 @@ def measure_graph(scenario: ScenarioConfig, runs: int, frames: int, repeat: int
     raised: the benchmark always finishes.
     """
     try:
-        runner: Any = importlib.import_module("unvail.experiments.runner")
+        runner: Any = importlib.import_module("unvail.runs.runner")
     except ImportError as err:
-        return f"not measured: cannot import unvail.experiments.runner ({err})"
+        return f"not measured: cannot import unvail.runs.runner ({err})"
     run_scenario = getattr(runner, "run_scenario", None)
     if run_scenario is None:
-        return "not measured: unvail.experiments.runner has no run_scenario()"
+        return "not measured: unvail.runs.runner has no run_scenario()"
     extra = ({"isolated": True}
              if "isolated" in inspect.signature(run_scenario).parameters else {})
     best: Rate | None = None

@@ -180,7 +180,7 @@ def measure_direct(scenario: Any, frames: int) -> tuple[int, float]:
 
 
 def measure_in_process(scenario: Any, frames: int, telemetry: int) -> tuple[int, float] | str:
-    from unvail.experiments.runner import run_scenario
+    from unvail.runs.runner import run_scenario
 
     try:
         r = run_scenario(scenario, engine="graph", runs=1, frames=frames, isolated=True,
@@ -328,7 +328,7 @@ def poll_fraction(scenario: Any, frames: int, telemetry: int,
     run (the same messages as the graph's, tested)."""
     from mcap.reader import make_reader
 
-    from unvail.experiments.runner import run_scenario
+    from unvail.runs.runner import run_scenario
     from unvail_ros import topics
     from unvail_ros.codec import RecordCodec
 

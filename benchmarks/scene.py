@@ -2,7 +2,7 @@
 
     python benchmarks/scene.py [--frames 3] [--repeat 3] [--telemetry-period 10]
 
-Runs the in-process graph (``unvail.experiments.runner.run_scenario``, paper scenario, expert,
+Runs the in-process graph (``unvail.runs.runner.run_scenario``, paper scenario, expert,
 no bag) in turn without the scene (the BS's ``_publish_scene`` a no-op), with it as it is (no
 subscriber: the BS advances the scene's state but encodes nothing) and with it watched (the BS
 encodes and publishes both messages, as for a viewer or a recorder), ``repeat`` rounds. It
@@ -31,7 +31,7 @@ def graph_rate(frames: int, period: int, scene: str) -> tuple[float, float, floa
     included in the CPU time). ``scene``: ``off`` (``_publish_scene`` a no-op), ``unwatched``
     (as it is: nobody subscribes, so the BS only advances the tracker) or ``watched`` (the
     BS encodes and publishes both messages, as when a viewer or a recorder subscribes)."""
-    from unvail.experiments.runner import run_scenario
+    from unvail.runs.runner import run_scenario
     from unvail_bs.bs_node import BsNode
 
     original = BsNode._publish_scene

@@ -23,9 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from unvail.experiments.backends import LocalBackend, RayBackend, SerialBackend, available_cpus
-from unvail.experiments.scenarios import default_config
-from unvail.experiments.sweep import build_spec, run_sweep
+from unvail.runs.scenarios import default_config
+from unvail.sweeps.backends import LocalBackend, RayBackend, SerialBackend, available_cpus
+from unvail.sweeps.sweep import build_spec, run_sweep
 
 TARGET = 1.8
 

@@ -1,7 +1,8 @@
 """The layers of docs/architecture.md, checked on the source: every import under src/ (also
 those inside functions; not those under ``if TYPE_CHECKING:``) is parsed, then
 
-- no import cycle anywhere;
+- no import cycle anywhere, and none either when the imports under ``if TYPE_CHECKING:``
+  count too (a type-only circle says that two files cannot be read apart);
 - no library module imports ``unvail.commands`` (only the CLI and the commands themselves);
 - each package imports only the layers below it (``ALLOWED``), and ``unvail_model`` neither
   rclpy nor torch; inside ``unvail``, each room only the rooms below it (``ROOMS``);
@@ -37,8 +38,10 @@ ROOMS: dict[str, set[str]] = {
     "bags": set(),
     "data": {"bags"},
     "report": set(),
-    "experiments": {"bags", "data", "report"},
-    "system": {"bags", "data", "report", "experiments"},
+    "system": {"bags", "data", "report"},
+    "runs": {"bags", "data", "report", "system"},
+    "sweeps": {"bags", "data", "report", "system", "runs"},
+    "pipeline": {"bags", "data", "report", "system", "runs", "sweeps"},
 }
 #: Third-party modules a layer must not import.
 FORBIDDEN: dict[str, tuple[str, ...]] = {"unvail_model": ("rclpy", "torch")}
@@ -69,24 +72,25 @@ def _is_type_checking(node: ast.If) -> bool:
         isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
 
 
-def _walk(node: ast.AST) -> Iterator[ast.AST]:
-    """Every node below ``node``, skipping ``if TYPE_CHECKING:`` bodies."""
+def _walk(node: ast.AST, type_only: bool = False) -> Iterator[ast.AST]:
+    """Every node below ``node``, skipping ``if TYPE_CHECKING:`` bodies unless ``type_only``."""
     for child in ast.iter_child_nodes(node):
-        if isinstance(child, ast.If) and _is_type_checking(child):
+        if not type_only and isinstance(child, ast.If) and _is_type_checking(child):
             for other in child.orelse:
                 yield other
                 yield from _walk(other)
             continue
         yield child
-        yield from _walk(child)
+        yield from _walk(child, type_only)
 
 
-def _imports(module: str, path: Path) -> Iterator[tuple[str, int]]:
-    """``(imported module, line)`` for every import of ``module``; ``from p import n`` names
-    the submodule ``p.n`` when there is one."""
+def _imports(module: str, path: Path, type_only: bool = False) -> Iterator[tuple[str, int]]:
+    """``(imported module, line)`` for every import of ``module`` (with ``type_only``, also
+    those under ``if TYPE_CHECKING:``); ``from p import n`` names the submodule ``p.n`` when
+    there is one."""
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
-    for node in _walk(tree):
+    for node in _walk(tree, type_only):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name, node.lineno
@@ -103,6 +107,9 @@ def _imports(module: str, path: Path) -> Iterator[tuple[str, int]]:
 
 
 GRAPH: dict[str, list[tuple[str, int]]] = {m: list(_imports(m, p)) for m, p in MODULES.items()}
+#: ``GRAPH`` with the imports under ``if TYPE_CHECKING:`` too.
+TYPED_GRAPH: dict[str, list[tuple[str, int]]] = {
+    m: list(_imports(m, p, type_only=True)) for m, p in MODULES.items()}
 
 
 def _package(module: str) -> str:
@@ -111,13 +118,15 @@ def _package(module: str) -> str:
 
 def test_the_source_tree_is_found() -> None:
     assert "unvail_model.engine" in MODULES and "unvail.cli" in MODULES
-    assert any(t == "unvail_model.config" for t, _ in GRAPH["unvail.experiments.runner"])
+    assert any(t == "unvail_model.config" for t, _ in GRAPH["unvail.runs.runner"])
+    # the type-only imports are seen where they are (the graph with them is larger)
+    assert sum(map(len, TYPED_GRAPH.values())) > sum(map(len, GRAPH.values()))
 
 
-def _cycles() -> list[list[str]]:
+def _cycles(graph: dict[str, list[tuple[str, int]]] | None = None) -> list[list[str]]:
     """The strongly connected components with more than one module (Tarjan)."""
     edges = {m: sorted({t for t, _ in deps if t in MODULES and t != m})
-             for m, deps in GRAPH.items()}
+             for m, deps in (GRAPH if graph is None else graph).items()}
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
@@ -155,6 +164,13 @@ def test_no_import_cycles() -> None:
     cycles = _cycles()
     assert not cycles, "import cycles (break them; docs/architecture.md):\n" + "\n".join(
         " <-> ".join(c) for c in cycles)
+
+
+def test_no_type_only_import_cycles() -> None:
+    cycles = [c for c in _cycles(TYPED_GRAPH)]
+    assert not cycles, ("import cycles through imports under `if TYPE_CHECKING:` (a small "
+                        "Protocol of what one side needs, or a module both import, breaks "
+                        "them):\n" + "\n".join(" <-> ".join(c) for c in cycles))
 
 
 def test_no_library_module_imports_the_commands() -> None:

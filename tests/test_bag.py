@@ -17,7 +17,7 @@ import yaml
 
 from unvail.bags.errors import BagExistsError
 from unvail.bags.writer import BagWriter, DirectBagWriter, log_time_function, offered_qos
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, ScenarioConfig
 from unvail_model.clock import ros_time_ns, run_span
 from unvail_ros import topics

@@ -15,7 +15,7 @@ import yaml
 
 from unvail.bags.errors import BagReadError
 from unvail.bags.recover import RECOVERED_KEY, recover_bag, scan_mcap
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy
 
 Message = tuple[str, int, bytes]

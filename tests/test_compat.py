@@ -68,7 +68,7 @@ def test_an_unknown_capability_is_refused() -> None:
 def test_graph_run_gives_the_same_frames_and_bag_with_every_fallback(
         tmp_path: Path, ros_domain_id: int) -> None:
     # GIVEN a small graph run with a bag, once with the hooks and once with every fallback
-    from unvail.experiments.runner import run_scenario
+    from unvail.runs.runner import run_scenario
     from unvail_model import PAPER, ExpertPolicy
 
     cfg = PAPER.replace(events_per_frame=100, frames=2, runs=2)

@@ -14,7 +14,7 @@ from unvail.bags.errors import BagContentError, BagReadError
 from unvail.bags.files import bag_custom_data
 from unvail.bags.writer import BagWriter
 from unvail.data.convert import OutputExistsError, convert_bags, samples_from_bags
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, ScenarioConfig
 from unvail_model.expert import expert_ue
 from unvail_model.orbit import movement_rule

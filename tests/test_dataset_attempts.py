@@ -20,7 +20,7 @@ from unvail.bags.errors import BagContentError
 from unvail.bags.files import bag_custom_data
 from unvail.bags.writer import BagWriter, offered_qos
 from unvail.data.convert import samples_from_bags
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy
 from unvail_model.samples import ARRAY_FIELDS, Samples
 from unvail_ros import topics

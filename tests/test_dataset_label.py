@@ -11,7 +11,7 @@ import pytest
 from unvail.bags.errors import BagContentError
 from unvail.cli import main
 from unvail.data.convert import samples_from_bags
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER
 from unvail_model.expert import expert_ue
 from unvail_model.orbit import movement_rule

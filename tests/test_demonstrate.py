@@ -215,8 +215,8 @@ def test_scripted_demonstration_round_trip(ros_domain_id: int, tiny_config: Path
                                            tmp_path: Path) -> None:
     from unvail.cli import main as cli
     from unvail.data.demonstrators import demonstrator_per_sample
-    from unvail.experiments.demonstrate import run_demonstration
-    from unvail.experiments.runner import run_scenario
+    from unvail.runs.demonstrate import run_demonstration
+    from unvail.runs.runner import run_scenario
     from unvail_model.samples import load_samples
 
     s = _scenario(tiny_config, events_per_frame=200, frames=2, runs=1)
@@ -299,7 +299,7 @@ def test_autopilot_events_are_marked_in_the_data_set(ros_domain_id: int, tiny_co
                                                      tmp_path: Path) -> None:
     from unvail.data.convert import samples_from_bags
     from unvail.data.demonstrators import demonstrator_per_sample
-    from unvail.experiments.demonstrate import run_demonstration
+    from unvail.runs.demonstrate import run_demonstration
 
     s = _scenario(tiny_config, frames=1, runs=1)
     script = tmp_path / "s.txt"
@@ -324,7 +324,7 @@ def test_autopilot_events_are_marked_in_the_data_set(ros_domain_id: int, tiny_co
 @pytest.mark.ros
 def test_pacing_follows_the_real_time_factor(ros_domain_id: int, tiny_config: Path,
                                             tmp_path: Path) -> None:
-    from unvail.experiments.demonstrate import DemonstrationError, run_demonstration
+    from unvail.runs.demonstrate import DemonstrationError, run_demonstration
 
     s = _scenario(tiny_config, frames=1, runs=1)
     script = tmp_path / "s.txt"
@@ -543,7 +543,7 @@ def test_flying_in_a_real_terminal(ros_domain_id: int, tiny_config: Path,
     assert [x for _, x in _commands(bag, "/bs/real_time_factor")] == [5.0]
 
     # the recorded demonstration replayed (as fast as possible, headless): the same decisions
-    from unvail.experiments.demonstrate import run_demonstration
+    from unvail.runs.demonstrate import run_demonstration
 
     replay = tmp_path / "replay"
     r = run_demonstration(scenario_from_file(tiny_config), out_dir=replay, bag=replay / "bag",

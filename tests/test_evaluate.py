@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from unvail.cli import main
-from unvail.experiments.evaluate import (
+from unvail.runs.evaluate import (
     COMPARED_METRICS,
     AgreementPolicy,
     ClosedLoop,
@@ -21,7 +21,7 @@ from unvail.experiments.evaluate import (
     training_table,
     write_evaluation,
 )
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, ScenarioConfig, expert_ue
 from unvail_model.metrics import FrameMetrics
 from unvail_model.samples import expert_samples, save_samples

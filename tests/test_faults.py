@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_bs.faults import EXIT_NODE_LOST
 from unvail_model import ExpertPolicy, scenario_from_file
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from unvail.experiments.runner import _parameters, run_scenario
+from unvail.runs.runner import _parameters, run_scenario
 from unvail_model import PAPER, ExpertPolicy
 
 pytestmark = pytest.mark.ros

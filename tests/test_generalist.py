@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from unvail.experiments.generalist import GridCollector, ScenarioDistribution, train_generalist
-from unvail.experiments.sweep import build_spec
-from unvail.experiments.sweep_cells import RatesVector, run_cell
+from unvail.pipeline.generalist import GridCollector, ScenarioDistribution, train_generalist
+from unvail.sweeps.sweep import build_spec
+from unvail.sweeps.sweep_cells import RatesVector, run_cell
 from unvail_model.config import scenario_from_file
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ConfigError, ExpertPolicy, ScenarioConfig
 
 pytestmark = pytest.mark.ros

@@ -35,7 +35,7 @@ def test_no_node_of_the_graph_has_a_status_event_handler(context: Any, repo_root
                                                          tmp_path: Path) -> None:
     # GIVEN every node class of the graph, built with its parameters on a private context
     from unvail.bags.recorder_node import BagRecorderNode
-    from unvail.experiments.runner import _parameters
+    from unvail.runs.runner import _parameters
     from unvail_bs.bs_node import BsNode
     from unvail_model import ExpertPolicy, scenario_from_file
     from unvail_teleop.teleop_node import TeleopNode
@@ -81,7 +81,7 @@ def test_a_bs_without_its_graph_says_what_it_waits_for_then_gives_up(
     # interval of its waiting lines
     from rclpy.experimental import EventsExecutor
 
-    from unvail.experiments.runner import _parameters
+    from unvail.runs.runner import _parameters
     from unvail_bs.bs_node import EXIT_NOT_READY, BsNode
     from unvail_bs.matching import WAIT_LOG_S
     from unvail_model import scenario_from_file

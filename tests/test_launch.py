@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail.system.dds import shm_files, shm_files_of, shm_leftovers
 from unvail_model import ExpertPolicy, scenario_from_file
 

@@ -13,8 +13,8 @@ import pytest
 from unvail.cli import main
 from unvail.commands.demo import pipeline_config
 from unvail.commands.reproduce import add_arguments
-from unvail.experiments.grid_steps import GridError, GridPlan
-from unvail.experiments.pipeline import (
+from unvail.pipeline.grid_steps import GridError, GridPlan
+from unvail.pipeline.pipeline import (
     DEMO,
     REPRODUCE,
     PipelineConfig,

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from unvail.cli import main
-from unvail.experiments.pipeline import DEMO, REPRODUCE, PipelineError
+from unvail.pipeline.pipeline import DEMO, REPRODUCE, PipelineError
 from unvail_policy.errors import PolicyError
 
 

@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
-from unvail.experiments.grid_steps import GridPlan
-from unvail.experiments.pipeline import REPRODUCE, run_pipeline
-from unvail.experiments.steps import Ref, Step, StepError, ranks, run_steps, simulate
+from unvail.pipeline.grid_steps import GridPlan
+from unvail.pipeline.pipeline import REPRODUCE, run_pipeline
+from unvail.pipeline.steps import Ref, Step, StepError, ranks, run_steps, simulate
 
 
 def _graph() -> list[Step]:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from unvail.cli import main
-from unvail.experiments.collector import BagCollector
+from unvail.runs.collector import BagCollector
 from unvail_model import PAPER
 from unvail_model.samples import Samples, expert_samples, load_samples, save_samples
 from unvail_policy import PolicyError, load_checkpoint

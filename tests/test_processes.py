@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import ExpertPolicy, scenario_from_file
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from rosbags.highlevel import AnyReader
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy
 
 pytestmark = pytest.mark.ros

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from unvail.experiments.evaluate import evaluate_model, write_evaluation
 from unvail.report.report import PAPER_RESULTS, ReportError, render_figures, write_report
+from unvail.runs.evaluate import evaluate_model, write_evaluation
 from unvail_model import PAPER
 from unvail_model.samples import expert_samples, save_samples
 

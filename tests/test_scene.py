@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, ScenarioConfig
 from unvail_model.clock import EventClock, ros_time_ns, run_of_ros_time, run_span
 from unvail_model.scene import (

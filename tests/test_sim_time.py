@@ -142,7 +142,7 @@ def test_graph_nodes_keep_use_sim_time(ros_domain_id: int) -> None:
     import rclpy
     from rclpy.context import Context
 
-    from unvail.experiments.runner import _parameters
+    from unvail.runs.runner import _parameters
     from unvail_bs.bs_node import BsNode
     from unvail_model import PAPER, ExpertPolicy
     from unvail_uav.uav_node import UavNode

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from unvail.experiments.runner import run_scenario
+from unvail.runs.runner import run_scenario
 from unvail_model import PAPER, ExpertPolicy, FrameMetrics, RunResult
 from unvail_model.output import FramesWriter, frame_from_row, frames_csv_text, read_frames_csv
 from unvail_model.summary import Failure, RunStatus, summary_dict

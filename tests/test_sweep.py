@@ -15,10 +15,10 @@ from typing import Any
 
 import pytest
 
-from unvail.experiments.backends import LocalBackend, RayBackend, SerialBackend
-from unvail.experiments.stats import summarise, t_interval, t_quantile
-from unvail.experiments.sweep import build_spec, run_sweep
-from unvail.experiments.sweep_cells import (
+from unvail.sweeps.backends import LocalBackend, RayBackend, SerialBackend
+from unvail.sweeps.stats import summarise, t_interval, t_quantile
+from unvail.sweeps.sweep import build_spec, run_sweep
+from unvail.sweeps.sweep_cells import (
     CellTask,
     PolicySpec,
     SweepError,

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.ros
 
 
 def _ue(context: object, sent: list[tuple[str, bytes]]) -> object:
-    from unvail.experiments.runner import _parameters
+    from unvail.runs.runner import _parameters
     from unvail_model import PAPER
     from unvail_ue.ue_node import UeNode
 

@@ -42,7 +42,8 @@ gives up after ``response_timeout + rejoin_timeout`` without an answer.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 from rclpy.clock import Clock, ClockType
 
@@ -50,11 +51,8 @@ from unvail_model.summary import Failure
 from unvail_ros import topics
 from unvail_ros.qos import LIVELINESS_LEASE_S
 
-if TYPE_CHECKING:
-    from .bs_node import BsNode
-
-__all__ = ["FaultWatch", "Peer", "EXIT_NOT_READY", "EXIT_NODE_LOST", "EXIT_INCONSISTENT",
-           "TICK_S"]
+__all__ = ["FaultWatch", "WatchedBs", "Peer", "EXIT_NOT_READY", "EXIT_NODE_LOST",
+           "EXIT_INCONSISTENT", "TICK_S"]
 
 #: Exit code of a BS whose graph never became ready (``discovery_timeout``).
 EXIT_NOT_READY = 3
@@ -69,6 +67,35 @@ TICK_S = 0.1
 _TICK_GAP_S = 1.0
 #: After such a gap each node gets this long to be heard again before it counts as lost.
 ASSERT_GRACE_S = LIVELINESS_LEASE_S / 2
+
+class WatchedBs(Protocol):
+    """What the fault watch needs of the BS (``unvail_bs.bs_node.BsNode`` is one): its graph,
+    where the lockstep is and what it waits for, and what it does on a fault (hold, re-run,
+    end or lose the run). The watch depends on this, not on the BS's module."""
+
+    n: int
+    extra_subscribers: int
+    max_attempts: int
+    stop_requested: bool
+    statuses: list[Any]
+    _index: tuple[int, int, int, int, float]
+    _waiting: int
+    _answered: list[bool]
+    _attempts: int
+    _pacer: Any
+
+    @property
+    def confirming(self) -> str | None: ...
+    def get_logger(self, *args: Any, **kwargs: Any) -> Any: ...
+    def create_timer(self, *args: Any, **kwargs: Any) -> Any: ...
+    def get_publishers_info_by_topic(self, *args: Any, **kwargs: Any) -> Any: ...
+    def missing_matches(self) -> list[str]: ...
+    def recorder_watched(self) -> bool: ...
+    def _hold_graph(self, discard: Callable[[bytes], None]) -> None: ...
+    def _rerun(self) -> None: ...
+    def _end_run(self, reason: str, recorded: bool = False) -> None: ...
+    def _lose_run(self, reason: str = ..., code: int = ...) -> None: ...
+
 
 class Peer:
     """A node the BS depends on, as far as its heartbeats and matches tell."""
@@ -93,7 +120,8 @@ class FaultWatch:
     """The BS's fault detection and recovery (see the module docstring). Created by the BS
     before its protocol endpoints, which take ``subscription_events`` / ``publisher_events``."""
 
-    def __init__(self, bs: BsNode, *, response_timeout: float, rejoin_timeout: float) -> None:
+    def __init__(self, bs: WatchedBs, *, response_timeout: float,
+                 rejoin_timeout: float) -> None:
         self.bs = bs
         self.response_timeout = response_timeout
         self.rejoin_timeout = rejoin_timeout

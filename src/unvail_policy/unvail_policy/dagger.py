@@ -16,8 +16,8 @@ What this module owns:
   perturbation (``perturbed_states``, ``with_perturbed_copies``): the expert's queries;
 - run allocation with the scenario and seed checks every entry point shares (``plan_dagger``,
   ``dagger_learner_runs``);
-- the ``Collector`` protocol: where the on-policy states come from. The experiments layer
-  implements it (``unvail.experiments.collector.BagCollector`` records the learner's runs as bags
+- the ``Collector`` protocol: where the on-policy states come from. The ``unvail.runs`` room
+  implements it (``unvail.runs.collector.BagCollector`` records the learner's runs as bags
   with the direct engine and converts them with the expert's labels). The provenance's ``label``
   entry of what it returns gives the closed-loop agreement per round.
 

@@ -6,7 +6,7 @@ paper's recipe: 40 epochs, batch 32) -> DAgger (4 rounds: the learner on 25 fres
 first frame, recorded as bags with the direct engine, labelled by the expert, retrained;
 docs/dagger.md) -> closed-loop evaluation in the ROS graph (the expert's runs beside the
 training, on the other core) -> figures and report. Sizes:
-``unvail.experiments.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames, closed
+``unvail.pipeline.pipeline.DEMO`` (10 training runs and 1 test run of 10 frames, closed
 loop over 2 runs of 10 frames per scenario). Independent steps run at once on ``--workers``
 processes (default: every CPU); the numbers do not depend on it.
 
@@ -26,7 +26,7 @@ from typing import Any
 
 from unvail_policy.dagger import DaggerConfig
 
-from ..experiments.pipeline import (
+from ..pipeline.pipeline import (
     DEMO,
     INTERVAL_METRICS,
     PipelineConfig,
@@ -35,10 +35,10 @@ from ..experiments.pipeline import (
     relative_to_cwd,
     run_pipeline,
 )
-from ..experiments.runner import ENGINES
-from ..experiments.scenarios import default_config
-from ..experiments.sweep_cells import parse_loads
 from ..report.tables import format_table, pct, rel
+from ..runs.runner import ENGINES
+from ..runs.scenarios import default_config
+from ..sweeps.sweep_cells import parse_loads
 from .dagger_options import add_dagger_arguments
 
 __all__ = ["add_arguments", "run", "add_pipeline_arguments", "run_with", "print_headline"]

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from unvail_model.config import scenario_from_file
 
-from ..experiments.demonstrate import DEFAULT_REAL_TIME_FACTOR, run_demonstration
-from ..experiments.scenarios import default_config
+from ..runs.demonstrate import DEFAULT_REAL_TIME_FACTOR, run_demonstration
+from ..runs.scenarios import default_config
 
 __all__ = ["add_arguments", "run"]
 
@@ -70,8 +70,8 @@ def evaluate_and_report(args: argparse.Namespace) -> int:
     """``unvail evaluate --demonstration DIR --model M --out OUT``."""
     from unvail_model.errors import UnvailError
 
-    from ..experiments.demonstrate import evaluate_demonstration
     from ..report.tables import format_table, pct
+    from ..runs.demonstrate import evaluate_demonstration
 
     out: Path = args.out
     if (out / "demonstration.json").exists() and not args.force:

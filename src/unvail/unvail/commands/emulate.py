@@ -7,9 +7,9 @@ from pathlib import Path
 
 from unvail_model.config import parse_parameter_arguments, scenario_from_file
 
-from ..experiments.runner import ENGINES, run_scenario
-from ..experiments.scenarios import default_config
 from ..report.tables import format_table
+from ..runs.runner import ENGINES, run_scenario
+from ..runs.scenarios import default_config
 
 __all__ = ["add_arguments", "run", "print_frames"]
 

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from unvail_model.errors import UnvailError
 
-from ..experiments.evaluate import (
+from ..report.tables import format_table, pct, rel
+from ..runs.evaluate import (
     DEFAULT_FIRST_RUN,
     Evaluation,
     evaluate_model,
@@ -24,9 +25,8 @@ from ..experiments.evaluate import (
     scenario_files,
     write_evaluation,
 )
-from ..experiments.runner import ENGINES
-from ..experiments.scenarios import default_config
-from ..report.tables import format_table, pct, rel
+from ..runs.runner import ENGINES
+from ..runs.scenarios import default_config
 
 __all__ = ["add_arguments", "run", "print_evaluation"]
 

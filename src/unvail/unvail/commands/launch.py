@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.scenarios import default_config
+    from ..runs.scenarios import default_config
 
     bs: dict[str, str] = {}
     for name in ("response_timeout", "rejoin_timeout", "discovery_timeout"):

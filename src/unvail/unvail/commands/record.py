@@ -9,7 +9,7 @@ runs, as other seeds would be, while one ``--seed`` reproduces both.
     unvail record --out data/paper --engine direct                       # the same bytes, faster
 
 Writes ``OUT/train_bag/``, ``OUT/test_bag/`` (rosbag2/MCAP), ``OUT/train.npz``,
-``OUT/test.npz`` and ``OUT/record.json`` (``unvail.experiments.record``).
+``OUT/test.npz`` and ``OUT/record.json`` (``unvail.runs.record``).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..experiments.record import record_dataset
-from ..experiments.runner import ENGINES
-from ..experiments.scenarios import default_config
+from ..runs.record import record_dataset
+from ..runs.runner import ENGINES
+from ..runs.scenarios import default_config
 
 __all__ = ["add_arguments", "run"]
 

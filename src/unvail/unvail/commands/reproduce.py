@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..experiments.pipeline import REPRODUCE
+from ..pipeline.pipeline import REPRODUCE
 from .demo import add_pipeline_arguments, run_with
 
 __all__ = ["add_arguments", "run"]

@@ -1,5 +1,5 @@
 """``unvail sweep``: every policy across loads and rate assignments, on paired runs, with
-95 % intervals (``unvail.experiments.sweep``).
+95 % intervals (``unvail.sweeps.sweep``).
 
     unvail sweep --config config/paper.yaml --load 0.5:1.5:0.125 --permutations 4 \\
         --policies expert,max_queue,round_robin,bc:runs/bc,bc:runs/dag --seeds 20 \\
@@ -21,8 +21,8 @@ _DEFAULT_POLICIES = "expert,max_queue,round_robin,max_weight,nearest,proportiona
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..experiments.backends import BACKENDS
-    from ..experiments.sweep_cells import DEFAULT_FIRST_RUN, ENGINES
+    from ..sweeps.backends import BACKENDS
+    from ..sweeps.sweep_cells import DEFAULT_FIRST_RUN, ENGINES
 
     p.add_argument("--config", type=Path, default=None,
                    help="scenario parameter file (default: config/paper.yaml)")
@@ -73,9 +73,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.backends import make_backend
-    from ..experiments.scenarios import default_config
-    from ..experiments.sweep import build_spec, run_sweep
+    from ..runs.scenarios import default_config
+    from ..sweeps.backends import make_backend
+    from ..sweeps.sweep import build_spec, run_sweep
 
     spec = build_spec(config=args.config or default_config(), loads=args.load,
                       permutations=args.permutations,

@@ -30,8 +30,8 @@ from typing import Any
 from unvail_model.errors import UnvailError
 from unvail_policy.dagger import DaggerConfig, round_of
 
-from ..experiments.scenarios import default_config
 from ..report.tables import format_table, pct, run_ranges
+from ..runs.scenarios import default_config
 from .dagger_options import add_dagger_arguments, dagger_config
 
 __all__ = ["add_arguments", "run", "print_training_table", "check_out_dir"]
@@ -106,8 +106,8 @@ def run(args: argparse.Namespace) -> int:
         from unvail_model.config import scenario_from_file
         from unvail_policy.dagger import dagger_from_files
 
-        from ..experiments.collector import BagCollector
-        from ..experiments.evaluate import DEFAULT_FIRST_RUN
+        from ..runs.collector import BagCollector
+        from ..runs.evaluate import DEFAULT_FIRST_RUN
 
         config = args.config or default_config()
         progress = not args.quiet

@@ -1,4 +1,4 @@
-"""``unvail train-grid``: one learner for every load (``unvail.experiments.generalist``).
+"""``unvail train-grid``: one learner for every load (``unvail.pipeline.generalist``).
 
     unvail train-grid --config config/paper.yaml --load 0.5:1.5 --runs 50 --frames 2 \\
         --out runs/generalist
@@ -16,7 +16,7 @@ from pathlib import Path
 
 from unvail_model.errors import UnvailError
 
-from ..experiments.grid_steps import GridPlan
+from ..pipeline.grid_steps import GridPlan
 
 __all__ = ["add_arguments", "run"]
 
@@ -55,9 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from unvail_model.config import scenario_from_file
 
-    from ..experiments.generalist import ScenarioDistribution, train_generalist
-    from ..experiments.scenarios import default_config
-    from ..experiments.sweep_cells import new_rates_vectors, rate_vectors
+    from ..pipeline.generalist import ScenarioDistribution, train_generalist
+    from ..runs.scenarios import default_config
+    from ..sweeps.sweep_cells import new_rates_vectors, rate_vectors
 
     if (args.out / "config.json").exists() and not args.force:
         raise UnvailError(f"{args.out} already holds a checkpoint (config.json); pass --force "

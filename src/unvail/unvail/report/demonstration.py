@@ -1,6 +1,6 @@
 """``report.md`` of a demonstration's evaluation: the person, their learner and the expert.
 
-Read back from ``demonstration.json`` (``unvail.experiments.demonstrate.evaluate_demonstration``)
+Read back from ``demonstration.json`` (``unvail.runs.demonstrate.evaluate_demonstration``)
 so it can be rebuilt without running anything. Two figures (matplotlib, Agg canvas, no
 pyplot): the per-frame EDT and drops of the three, and the person-vs-expert agreement over the
 longest queue, with the numbers beside each as a CSV of the same name.

@@ -8,7 +8,7 @@ numbers (tests/test_pipeline_steps.py).
 
 Adding a step (helper steps of a sweep or a generalist learner, say): append a
 ``Step(name, function, args, after=..., cost=...)`` in ``plan_steps``; ``Ref(name)`` in its
-arguments stands for another step's value (``unvail.experiments.steps``). A step whose name
+arguments stands for another step's value (``unvail.pipeline.steps``). A step whose name
 matches no phase of ``pipeline._phase`` is timed under its own name.
 """
 
@@ -23,14 +23,14 @@ from unvail_model.errors import UnvailError
 from unvail_model.output import frames_csv_text, write_atomic, write_json_atomic
 from unvail_model.summary import summary_dict
 
-from .evaluate import ClosedLoop, Evaluation, offline_accuracy, write_evaluation
+from ..runs.evaluate import ClosedLoop, Evaluation, offline_accuracy, write_evaluation
+from .config import PipelineConfig
 from .grid_steps import plan_grid_steps
 from .steps import Ref, Step
 
 if TYPE_CHECKING:
     from unvail_model.config import ScenarioConfig
 
-    from .pipeline import PipelineConfig
 
 __all__ = ["plan_steps", "graph_check_runs", "graph_check", "merge_closed_loops",
            "write_closed_loop", "PipelineStepError"]
@@ -50,7 +50,7 @@ def _record_step(config_file: Path, data: Path, name: str, first: int, count: in
                  cfg: PipelineConfig, progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:
     from unvail_model.config import scenario_from_file
 
-    from .record import record_set
+    from ..runs.record import record_set
 
     entry, parameters, interrupted = record_set(
         scenario_from_file(config_file), data, name, first, count, engine=cfg.record_engine,
@@ -67,7 +67,7 @@ def _train_step(cfg: PipelineConfig, features: str, out: Path, config_file: Path
     from unvail_policy.dagger import dagger_from_files
     from unvail_policy.train import train_from_files
 
-    from .collector import BagCollector
+    from ..runs.collector import BagCollector
     from .steps import step_log
 
     data = out / "data"
@@ -102,7 +102,7 @@ def _closed_loop_step(scenario: ScenarioConfig, model_dir: Path | None, engine: 
     ``scenario``'s runs from ``first_run``."""
     from unvail_model.policy import ExpertPolicy
 
-    from .evaluate import closed_loop
+    from ..runs.evaluate import closed_loop
 
     if model_dir is None:
         return closed_loop(scenario, ExpertPolicy(), engine=engine, first_run=first_run,
@@ -122,7 +122,7 @@ def _evaluation_step(cfg: PipelineConfig, model_dir: Path, eval_dir: Path,
     """Merge the closed-loop steps of one learner into its ``Evaluation``; write it."""
     from unvail_policy import load_checkpoint
 
-    from .evaluate import ScenarioEvaluation, assemble_evaluation
+    from ..runs.evaluate import ScenarioEvaluation, assemble_evaluation
 
     model = load_checkpoint(model_dir, scenario=scenarios[0])
     for sc in scenarios[1:]:
@@ -178,10 +178,10 @@ _COST = {"record_graph": 1 / 2750, "record_direct": 1 / 20000, "loop_graph": 1 /
 
 def plan_steps(cfg: PipelineConfig, out: Path, config_file: Path, scenarios: list[Any], *,
                progress: bool) -> list[Step]:
-    """The pipeline's steps (``unvail.experiments.steps``). Which steps exist and how the
+    """The pipeline's steps (``unvail.pipeline.steps``). Which steps exist and how the
     closed loops are split into stretches of ``eval_chunk_runs`` runs depend on ``cfg``
     only, never on the number of workers, so every worker count gives the same values."""
-    from .evaluate import scenario_labels
+    from ..runs.evaluate import scenario_labels
 
     data = out / "data"
     epf = scenarios[0].events_per_frame

@@ -3,7 +3,7 @@ closed-loop evaluation -> report. ``unvail demo`` and ``unvail reproduce`` are t
 with two embedded configurations (``DEMO``, ``REPRODUCE``).
 
 It runs as a graph of steps (``pipeline_steps.plan_steps``, run by
-``unvail.experiments.steps.run_steps`` on a pool of worker processes): the training and test
+``unvail.pipeline.steps.run_steps`` on a pool of worker processes): the training and test
 recordings; one training per feature set once both exist; the expert's closed loops (which
 need no training) in stretches of ``eval_chunk_runs`` runs; each learner's stretches and
 offline accuracy once it is trained; then its evaluation (the stretches merged) and figures.
@@ -41,19 +41,17 @@ from pathlib import Path
 from typing import Any
 
 from unvail_model import __version__
-from unvail_model.errors import UnvailError
 from unvail_model.output import write_json_atomic
 
 from ..report.tables import rel
-from .evaluate import (
-    DEFAULT_FIRST_RUN,
+from ..runs.evaluate import (
     Evaluation,
     load_scenarios,
     scenario_files,
 )
-from .grid_steps import GridPlan, grid_section
+from .config import DAGGER_DEFAULTS, DEMO, REPRODUCE, PipelineConfig, PipelineError
+from .grid_steps import grid_section
 from .pipeline_steps import graph_check, graph_check_runs, plan_steps
-from .runner import ENGINES
 from .steps import Step, available_cpus, run_steps, simulate
 
 __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODUCE",
@@ -63,158 +61,6 @@ __all__ = ["PipelineConfig", "PipelineResult", "PipelineError", "DEMO", "REPRODU
 #: What ``run_pipeline`` writes at the top of ``out`` (``--force`` removes exactly these).
 OUTPUTS = ("data", "report.md", "pipeline.json", "graph_check", "sweep")
 _OUTPUT_PREFIXES = ("model_", "eval_")
-
-
-class PipelineError(UnvailError):
-    """The pipeline cannot start (bad option, output folder in the way)."""
-
-
-@dataclass(frozen=True)
-class PipelineConfig:
-    """Sizes and options of one pipeline run (``DEMO`` and ``REPRODUCE`` are instances)."""
-
-    name: str
-    train_runs: int
-    test_runs: int
-    frames: int                       # frames per recorded run (1000 events each)
-    epochs: int
-    eval_runs: int
-    eval_frames: int
-    features: tuple[str, ...] = ("full",)
-    batch_size: int = 32
-    seed: int = 0                     # training seed (split, init, shuffles)
-    scenario_seed: int | None = None  # None: the config's
-    record_engine: str = "graph"
-    eval_engine: str = "graph"
-    eval_first_run: int = DEFAULT_FIRST_RUN
-    new_rates: bool = True            # evaluate the new-rates scenarios too
-    telemetry_period: int = 10        # positions / battery in the bags every N events
-    dagger_rounds: int = 0        # DAgger rounds after the behavioural cloning
-    dagger_runs: int = 2              # learner runs per round (unvail_policy.dagger.plan_dagger)
-    dagger_frames: int = 0            # frames per DAgger run (0: ``frames``)
-    dagger_epochs: int = 5            # epochs of each warm-started retraining
-    dagger_lr: float | None = None    # their learning rate (None: the recipe's)
-    dagger_augment: int = 0           # perturbed, expert-labelled copies per visited state
-    dagger_features: tuple[str, ...] = ("full",)   # the learners DAgger improves
-    eval_chunk_runs: int = 5          # closed-loop runs per step (a fixed split, see plan_steps)
-    graph_runs: int = 0               # the headline's first runs also in the graph (direct eval)
-    accuracy_runs: int = 0            # offline accuracy on the first N eval runs (0: all)
-    grid: GridPlan | None = None      # the learner for every load and a sweep (grid_steps)
-    note: str = ""
-
-    def __post_init__(self) -> None:
-        for name in ("train_runs", "test_runs", "frames", "epochs", "eval_runs", "eval_frames",
-                     "batch_size"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
-                                    "integer >= 1")
-        for name in ("dagger_rounds", "dagger_frames", "dagger_augment", "graph_runs",
-                     "accuracy_runs"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 0:
-                raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
-                                    "integer >= 0")
-        for name in ("dagger_runs", "dagger_epochs", "eval_chunk_runs"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise PipelineError(f"pipeline option {name} = {v!r} is invalid: allowed an "
-                                    "integer >= 1")
-        for name in ("record_engine", "eval_engine"):
-            if getattr(self, name) not in ENGINES:
-                raise PipelineError(f"pipeline option {name} = {getattr(self, name)!r}: "
-                                    f"allowed {', '.join(ENGINES)}")
-        if not self.features or any(f not in ("full", "paper") for f in self.features):
-            raise PipelineError(f"pipeline option features = {self.features!r}: allowed "
-                                "'full' and/or 'paper'")
-        object.__setattr__(self, "features", tuple(dict.fromkeys(self.features)))
-        if any(f not in ("full", "paper") for f in self.dagger_features):
-            raise PipelineError(f"pipeline option dagger_features = {self.dagger_features!r}: "
-                                "allowed 'full' and/or 'paper'")
-        object.__setattr__(self, "dagger_features", tuple(self.dagger_features))
-
-    def replace(self, **changes: Any) -> PipelineConfig:
-        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
-
-    def dagger(self, features: str = "full") -> Any:
-        """The ``unvail_policy.dagger.DaggerConfig`` of these options for the learner of
-        ``features`` (None: no DAgger for it)."""
-        if not self.dagger_rounds or features not in self.dagger_features:
-            return None
-        from unvail_policy.dagger import DaggerConfig
-
-        return DaggerConfig(rounds=self.dagger_rounds, runs=self.dagger_runs,
-                            frames=self.dagger_frames or self.frames,
-                            epochs=self.dagger_epochs, learning_rate=self.dagger_lr,
-                            augment=self.dagger_augment)
-
-    def describe(self) -> str:
-        """One sentence: the sizes, next to the paper's."""
-        dagger = (f"; then, for {', '.join(self.dagger_features)}, {self.dagger_rounds} "
-                  f"DAgger round(s) of {self.dagger_runs} learner run(s) x "
-                  f"{self.dagger_frames or self.frames} frames"
-                  + (f" (+ {self.dagger_augment} perturbed cop"
-                     + ("y" if self.dagger_augment == 1 else "ies") + " per state)"
-                     if self.dagger_augment else "")
-                  + f", {self.dagger_epochs} epochs each"
-                  if self.dagger_rounds and self.dagger_features else "")
-        grid = f"; then {self.grid.describe()}" if self.grid is not None else ""
-        return (f"{self.note}: {self.train_runs} expert training run(s) and {self.test_runs} "
-                f"test run(s) of {self.frames} frames (the paper: 10 runs of 50 frames x 1000 "
-                f"events); training with the paper's recipe, {self.epochs} epochs (the "
-                f"paper: 40), batch {self.batch_size}, features {', '.join(self.features)}"
-                f"{dagger}; closed loop over {self.eval_runs} run(s) of {self.eval_frames} "
-                f"frames per scenario and policy{grid}")
-
-    def events(self, per_frame: int = 1000) -> dict[str, int]:
-        """Events each stage runs, with ``per_frame`` events per frame."""
-        scenarios = 3 if self.new_rates else 1
-        dagger = (self.dagger_rounds + 1) * self.dagger_runs * (
-            self.dagger_frames or self.frames) * per_frame if self.dagger_rounds else 0
-        learners = len([f for f in self.features if f in self.dagger_features])
-        return {"record": (self.train_runs + self.test_runs) * self.frames * per_frame,
-                "dagger": learners * dagger,
-                "evaluate": scenarios * (1 + len(self.features)) * self.eval_runs
-                * self.eval_frames * per_frame}
-
-
-#: DAgger as the pipelines run it (measured on the paper scale with the direct engine, 10
-#: evaluation runs x 50 frames from run 1000; see docs/dagger.md): 4 rounds, each the learner on
-#: 50 fresh runs for their first frame (the start-of-run transient, where the mean EDT per frame
-#: is decided and the expert's demonstrations hold only one example per run), its states and
-#: one perturbed copy of each (``unvail_policy.dagger.perturbed_states``) labelled by the expert,
-#: then 5 warm-started epochs at learning rate 3e-4 on everything so far.
-DAGGER_DEFAULTS: dict[str, Any] = {"dagger_rounds": 4, "dagger_runs": 50, "dagger_frames": 1,
-                                   "dagger_epochs": 5, "dagger_lr": 3e-4, "dagger_augment": 1}
-
-#: ``unvail demo``: sized by measurement: 251 s on the 2-core machine with everything in one
-#: process (graph recording 110 000 events with the bag recorder 47 s; training 170 s, of
-#: which 40 epochs on 80 000 samples ~55 s and 4 DAgger rounds of 25 fresh runs (+ their
-#: perturbed copies) ~95 s; closed loop 120 000 events in 26 s). With 50 runs per round, as
-#: ``reproduce``, it took 296 s for the same closed-loop agreement within noise (99.95
-#: against 99.80 %). Fewer training runs cost accuracy fast (BC test accuracy 94.7 % with 6
-#: runs, 96.1 % with 8, 98.5 % with 10, measured with the earlier features and the direct
-#: engine's samples). The expert is recorded with the direct engine (the graph's bags, byte
-#: for byte); every closed loop runs in the ROS graph, the expert's beside the training.
-DEMO = PipelineConfig(
-    name="demo", train_runs=10, test_runs=1, frames=10, epochs=40, eval_runs=2, eval_frames=10,
-    features=("full",), record_engine="direct", eval_engine="graph",
-    **{**DAGGER_DEFAULTS, "dagger_runs": 25}, note="demo scale")
-
-#: ``unvail reproduce``: the paper's scale. The expert is recorded with the direct engine (the
-#: graph's bags, byte for byte, ~5x faster). Closed loop: 30 runs of 50 frames per scenario
-#: and policy in the direct engine, for the 95 % intervals of the paired differences (with
-#: 20 runs the drops' interval is about +-0.1 %, the mean EDT's +-5 to 15 %: one early drop
-#: moves a run's mean EDT by tens of per cent), and the headline (paper scenario, ``full``
-#: learner and expert) on its first 5 runs in the ROS graph too, the learner inside the UAV
-#: node, checked frame for frame against the direct engine. The offline accuracy (the learner
-#: on the expert's states) on the first 5 of those runs, 250 000 states per scenario (on all
-#: 30 it cost ~36 CPU seconds per scenario for ``full``). DAgger for the ``full`` learner.
-REPRODUCE = PipelineConfig(
-    name="reproduce", train_runs=10, test_runs=2, frames=50, epochs=40, eval_runs=30,
-    eval_frames=50, features=("full", "paper"), record_engine="direct", eval_engine="direct",
-    graph_runs=5, accuracy_runs=5, **DAGGER_DEFAULTS, grid=GridPlan(),
-    note="the paper's scale")
 
 
 @dataclass
@@ -408,7 +254,7 @@ def paired_intervals(s: Any, confidence: float = 0.95) -> dict[str, Any]:
     """Per metric of ``INTERVAL_METRICS``: the mean over runs of the per-run paired difference
     of the mean per frame (learner minus expert) and its t-interval, absolute and relative
     to the expert's mean (``ScenarioEvaluation`` ``s``)."""
-    from .stats import t_interval
+    from ..sweeps.stats import t_interval
 
     e = {(f.run, f.frame): f for f in s.expert.frames}
     lr = {(f.run, f.frame): f for f in s.learner.frames}
@@ -455,7 +301,7 @@ def run_pipeline(cfg: PipelineConfig, out_dir: Path, *, config_file: Path,
     """Run ``cfg`` into ``out_dir`` (prepared by ``prepare_out_dir``) as steps on ``workers``
     processes (default: every CPU; 1: in this process, one step after another; the values are
     the same). ``command`` (the command line, for the report) is only recorded."""
-    from .record import clear_outputs, record_report
+    from ..runs.record import clear_outputs, record_report
 
     out = Path(out_dir)
     nworkers = workers if workers is not None else available_cpus()

@@ -31,7 +31,7 @@ from unvail_model.errors import UnvailError
 from unvail_model.output import write_json_atomic
 from unvail_model.samples import SampleRecorder, Samples, concat_samples, expert_samples
 
-from .sweep_cells import RatesVector
+from ..sweeps.sweep_cells import RatesVector
 
 if TYPE_CHECKING:
     from unvail_policy.checkpoint import TrainedModel

@@ -11,10 +11,10 @@ random draw of a run comes from ``unvail_model.rng.stream(seed, run, kind)``, wh
 changes: all policies face the same packets and service demands (common random numbers, the
 same across cells too). Differences against the expert are therefore taken run by run.
 
-A cell is the unit of work of the backends (``unvail.experiments.backends``): ``run_cell``
+A cell is the unit of work of the backends (``unvail.sweeps.backends``): ``run_cell``
 runs every policy on every run and returns one row per policy and run (``RESULT_COLUMNS``);
 ``read_results`` reads those rows back from ``results.csv``. The sweep itself (settings,
-stored cells, tables) is ``unvail.experiments.sweep``; the statistics ``.stats``.
+stored cells, tables) is ``unvail.sweeps.sweep``; the statistics ``.stats``.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from unvail_model.metrics import FrameMetrics
 from unvail_model.policy import ExpertPolicy, Policy
 
 from ..report.tables import run_stretches
-from .evaluate import AgreementPolicy
+from ..runs.evaluate import AgreementPolicy
 
 __all__ = [
     "SweepError",
@@ -368,7 +368,7 @@ def run_cell(task: CellTask) -> CellResult:
 
 def _run_cell_graph(task: CellTask, scenario: ScenarioConfig, spec: PolicySpec,
                     policy: Policy, expert: bool) -> list[dict[str, Any]]:
-    from .runner import run_scenario
+    from ..runs.runner import run_scenario
 
     rows = []
     for first, count in run_stretches(task.runs):

@@ -3,7 +3,7 @@
 The grid (rates vectors x loads = cells) and the pairing of runs across policies and cells
 are described, and built, in ``.sweep_cells``.
 
-A cell is the unit of work of the backends (``unvail.experiments.backends``): it runs every
+A cell is the unit of work of the backends (``unvail.sweeps.backends``): it runs every
 policy on every run and returns one row per policy and run (``.stats``: the intervals).
 Finished cells are stored as they end (``cells/<cell>.json``, written atomically); a rerun
 with the same settings skips them, so an interrupted sweep loses at most the cells that were
@@ -15,7 +15,7 @@ backend and worker count ran them. Wall times, which differ from run to run, go 
 Outputs in ``--out``: ``sweep.json`` (settings), ``cells/``, ``results.csv`` (one row per
 cell x policy x run), ``walls.csv``, ``summary.csv`` (per cell, policy and metric: the mean
 with its 95 % t-interval, and the mean paired difference against the expert with its
-t-interval), and, from ``unvail.experiments.sweep_report``, the figures and ``report.md``.
+t-interval), and, from ``unvail.sweeps.sweep_report``, the figures and ``report.md``.
 """
 
 from __future__ import annotations

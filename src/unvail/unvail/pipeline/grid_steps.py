@@ -17,24 +17,21 @@ vectors).
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from unvail_model.errors import UnvailError
 from unvail_model.output import write_json_atomic
 
 from ..report.report import PAPER_RESULTS
+from ..sweeps.sweep_cells import CellResult, CellTask, PolicySpec, RatesVector
+from .config import GridError, GridPlan, PipelineConfig
 from .steps import Ref, Step
-from .sweep_cells import CellResult, CellTask, PolicySpec, RatesVector
 
 if TYPE_CHECKING:
     from unvail_model.config import ScenarioConfig
 
-    from .pipeline import PipelineConfig
-    from .sweep import SweepSpec
+    from ..sweeps.sweep import SweepSpec
 
 __all__ = ["GridPlan", "GridError", "plan_grid_steps", "sweep_spec", "grid_section",
            "grid_summary", "GENERALIST", "SWEEP", "PAPER_CHANGED_RATES"]
@@ -47,74 +44,6 @@ SWEEP = "sweep"
 PAPER_CHANGED_RATES: float = PAPER_RESULTS["changed_rates"]["accuracy"]
 
 
-class GridError(UnvailError):
-    """A grid option is out of range; the message names it."""
-
-
-@dataclass(frozen=True)
-class GridPlan:
-    """Sizes of the generalist's training and of the pipeline's sweep.
-
-    The generalist: ``runs`` expert runs of ``frames`` frames, each in a scenario drawn from
-    the rates vectors (the configured rates and the new-rates vectors), permuted and scaled by
-    a load uniform in ``load``; BC with the pipeline's epochs; then ``dagger_rounds`` rounds of
-    ``dagger_runs`` fresh runs x ``dagger_frames`` frames, each retraining ``dagger_epochs``
-    epochs (with the pipeline's DAgger learning rate and perturbed copies). The defaults are
-    those measured in docs/sweep.md: runs of several frames, because a learner that has only
-    seen first frames (the start-of-run transient) meets states it never saw from the second
-    frame on (lowest agreement 93 % over 5-frame runs with ``frames = dagger_frames = 1``).
-    The sweep: every rates vector (configured, the new-rates ones, ``sweep_permutations``
-    random reassignments) x ``sweep_loads``, the expert and every learner on ``sweep_seeds``
-    paired runs of ``sweep_frames`` frames from the evaluation runs, in the direct engine.
-    """
-
-    load: tuple[float, float] = (0.5, 1.5)
-    runs: int = 50
-    frames: int = 2
-    dagger_rounds: int = 5
-    dagger_runs: int = 50
-    dagger_frames: int = 4
-    dagger_epochs: int = 3
-    sweep_loads: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
-    sweep_permutations: int = 0
-    sweep_seeds: int = 20
-    sweep_frames: int = 5
-
-    def __post_init__(self) -> None:
-        for name in ("runs", "frames", "dagger_runs", "dagger_frames", "dagger_epochs",
-                     "sweep_seeds", "sweep_frames"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise GridError(f"grid option {name} = {v!r} is invalid: allowed an integer "
-                                ">= 1")
-        for name in ("dagger_rounds", "sweep_permutations"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 0:
-                raise GridError(f"grid option {name} = {v!r} is invalid: allowed an integer "
-                                ">= 0")
-        low, high = (float(x) for x in self.load)
-        if not 0 < low <= high:
-            raise GridError(f"grid load range {low}..{high}: need 0 < low <= high")
-        object.__setattr__(self, "load", (low, high))
-        loads = tuple(float(x) for x in self.sweep_loads)
-        if not loads or any(not math.isfinite(x) or x <= 0 for x in loads):
-            raise GridError(f"grid sweep_loads = {list(self.sweep_loads)}: give loads > 0")
-        object.__setattr__(self, "sweep_loads", loads)
-
-    def replace(self, **changes: Any) -> GridPlan:
-        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
-
-    def describe(self) -> str:
-        return (f"the learner for every load ({self.runs} expert runs x {self.frames} frame(s)"
-                f" drawn across loads {self.load[0]:g}-{self.load[1]:g} and rate permutations, "
-                f"{self.dagger_rounds} DAgger round(s) of {self.dagger_runs} runs x "
-                f"{self.dagger_frames} frame(s), {self.dagger_epochs} epochs each); a sweep of "
-                "every learner against the expert "
-                f"over {len(self.sweep_loads)} loads x every rates vector, {self.sweep_seeds} "
-                f"paired runs x {self.sweep_frames} frames per cell")
-
-
-# -- the steps (module-level functions: worker processes receive them by reference) ---------
 def _generalist_step(config_file: Path, out_dir: Path, cfg: PipelineConfig,
                      progress: bool) -> dict[str, Any]:
     from .generalist import ScenarioDistribution, train_generalist
@@ -133,7 +62,7 @@ def _generalist_step(config_file: Path, out_dir: Path, cfg: PipelineConfig,
 
 
 def _sweep_part_step(task: CellTask) -> CellResult:
-    from .sweep_cells import run_cell
+    from ..sweeps.sweep_cells import run_cell
 
     return run_cell(task)
 
@@ -142,8 +71,8 @@ def _sweep_tables_step(spec: SweepSpec, out_dir: Path,
                        parts: list[list[CellResult]]) -> dict[str, Any]:
     """Merge each cell's parts (one per policy, in the spec's order), store the cells as
     ``unvail sweep`` does, write the tables, figures and report; returns ``grid_summary``."""
-    from .sweep import store_cell, write_tables
-    from .sweep_report import write_learner_curve, write_sweep_report
+    from ..sweeps.sweep import store_cell, write_tables
+    from ..sweeps.sweep_report import write_learner_curve, write_sweep_report
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -175,7 +104,7 @@ def _scenario_and_vectors(cfg: PipelineConfig, config_file: Path, *, permutation
     new-rates vectors next to ``config_file``."""
     from unvail_model.config import scenario_from_file
 
-    from .sweep_cells import new_rates_vectors, rate_vectors
+    from ..sweeps.sweep_cells import new_rates_vectors, rate_vectors
 
     base = scenario_from_file(config_file)
     if cfg.scenario_seed is not None:
@@ -193,7 +122,7 @@ def _plan(cfg: PipelineConfig) -> GridPlan:
 def sweep_spec(cfg: PipelineConfig, out: Path, config_file: Path) -> SweepSpec:
     """The pipeline's sweep: the expert, each paper-rates learner (``model_<features>``) and
     the generalist, labelled by their folder's meaning, on every cell of the plan."""
-    from .sweep import SweepSpec
+    from ..sweeps.sweep import SweepSpec
 
     plan = _plan(cfg)
     base, vectors = _scenario_and_vectors(cfg, config_file,
@@ -251,7 +180,7 @@ def grid_summary(sweep_dir: Path) -> dict[str, Any]:
     """Per learner of the sweep in ``sweep_dir``: the closed-loop agreement per cell (mean and
     95 % interval), its lowest cell, and the cells meeting issue 12's targets
     (``sweep_report.learner_targets``)."""
-    from .sweep_report import learner_targets, read_sweep
+    from ..sweeps.sweep_report import learner_targets, read_sweep
 
     manifest, rows = read_sweep(sweep_dir)
     settings = manifest["settings"]

@@ -28,23 +28,21 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import os
 import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any, cast
 
 from unvail_model.errors import UnvailError
 
+from ..system.cpus import THREAD_VARIABLES, available_cpus, single_threaded_children
+
 __all__ = ["Ref", "Step", "StepResult", "StepError", "run_steps", "ranks", "simulate",
            "step_log", "available_cpus", "THREAD_VARIABLES", "single_threaded_children"]
-
-#: Math libraries limited to one thread in each worker.
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 #: The step this process is running (for ``step_log``).
 _current_step: str | None = None
@@ -113,30 +111,6 @@ class StepResult:
     @property
     def seconds(self) -> float:
         return self.end - self.start
-
-
-def available_cpus() -> int:
-    """The CPUs this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
-@contextlib.contextmanager
-def single_threaded_children() -> Iterator[None]:
-    """While inside: ``THREAD_VARIABLES`` set to 1, so that processes started here (pool
-    workers) run their math libraries on one thread; the caller's values are restored."""
-    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
-    os.environ.update({k: "1" for k in THREAD_VARIABLES})
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def step_log(message: str) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 __all__ = ["DEFAULT_CONFIG", "default_config"]
 
-#: config/paper.yaml of the checkout (src/unvail/unvail/experiments/ -> the repository root).
+#: config/paper.yaml of the checkout (src/unvail/unvail/runs/ -> the repository root).
 DEFAULT_CONFIG = Path(__file__).resolve().parents[4] / "config" / "paper.yaml"
 
 

@@ -19,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from .steps import THREAD_VARIABLES, available_cpus, single_threaded_children
+from ..system.cpus import THREAD_VARIABLES, available_cpus, single_threaded_children
 from .sweep_cells import CellResult, CellTask, SweepError, run_cell
 
 __all__ = ["BACKENDS", "Backend", "SerialBackend", "LocalBackend", "RayBackend",
