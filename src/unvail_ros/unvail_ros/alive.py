@@ -23,18 +23,33 @@ from rclpy.timer import Timer
 from . import topics
 from .qos import LIVELINESS_LEASE_S, LIVELINESS_QOS
 
-__all__ = ["start_alive", "ASSERT_PERIOD_S"]
+__all__ = ["start_alive", "ASSERT_PERIOD_S", "FIRST_BEAT_S"]
 
 #: Seconds between two heartbeats of a node.
 ASSERT_PERIOD_S = LIVELINESS_LEASE_S / 4
+#: Seconds from the node's creation to its first heartbeat (once its executor runs it).
+FIRST_BEAT_S = 0.001
 
 
 def start_alive(node: Node, topic: str) -> tuple[Publisher, Timer]:
-    """Create ``node``'s heartbeat writer on ``topic`` and the timer that publishes on it."""
+    """Create ``node``'s heartbeat writer on ``topic`` and the timer that publishes on it.
+
+    Every heartbeat, the first too, comes from a timer of the node, so only a node whose
+    executor runs beats: one still busy in its start-up (a recorder opening its bag, a process
+    starved by the machine) is not alive yet, rather than alive once and then silent. The first
+    one is published as soon as the executor runs the node (a one-shot timer), not a period
+    later."""
     empty = topics.msg_class(topics.EMPTY)
     pub = node.create_publisher(empty, topic, LIVELINESS_QOS)
     msg = empty()
-    pub.publish(msg)   # at once: a reader matched already (same process) sees it alive now
-    timer = node.create_timer(ASSERT_PERIOD_S, lambda: pub.publish(msg),
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    timer = node.create_timer(ASSERT_PERIOD_S, lambda: pub.publish(msg), clock=steady)
+    first: list[Timer] = []
+
+    def at_once() -> None:
+        pub.publish(msg)
+        first[0].cancel()
+        node.destroy_timer(first[0])
+
+    first.append(node.create_timer(FIRST_BEAT_S, at_once, clock=steady))
     return pub, timer
