@@ -220,3 +220,23 @@ def test_a_recorder_killed_before_it_wrote_anything(direct, tmp_path: Path) -> N
     # AND alone it is refused, saying what it lacks
     with pytest.raises(BagContentError, match="has no /x2/scheduling messages"):
         samples_from_bags([empty])
+
+
+def test_a_recorder_restarted_after_the_last_run(direct, tmp_path: Path) -> None:
+    # GIVEN a recording whose recorder was killed after the last run was confirmed, and the
+    # restarted recorder's bag: only the transient-local history it was handed (relays and
+    # other records of the finished runs, no X2), as chaos trial 49 of seed 57 left it
+    bag, messages = direct
+    want = samples_from_bags([bag])
+    first = _write(tmp_path / "bag", messages, recording="rec")
+    history = [m for m in messages if m[0] != topics.X2][-300:]
+    assert any(m[0] == topics.RELAY for m in history)
+    late = _write(tmp_path / "bag_1", history, recording="rec")
+    # THEN the two convert to the undisturbed data set (the late one adds no record)
+    assert _equal(samples_from_bags([first, late]), want)
+    # AND a recording with no X2 in any of its bags is refused, naming its bags
+    with pytest.raises(BagContentError, match=r"one recording\) have no /x2/scheduling"):
+        samples_from_bags([late, _write(tmp_path / "bag_2", history[:10], recording="rec")])
+    # AND the late bag alone is refused as before, saying what it lacks
+    with pytest.raises(BagContentError, match="has no /x2/scheduling messages"):
+        samples_from_bags([late])

@@ -196,11 +196,10 @@ def _open_bag(bag: str | Path, scenario: ScenarioConfig | None, *,
             counts[t] = counts.get(t, 0) + n
         for ch in summary.channels.values():
             types[ch.topic] = ch.schema
-    empty = may_be_empty and not any(counts.get(t, 0) for t in (topics.X2, topics.RELAY))
     for t in (topics.X2, topics.RELAY):
-        if empty:
-            break
         if counts.get(t, 0) == 0:
+            if may_be_empty:   # one bag of a recording: the recording must have it
+                continue
             found = ", ".join(sorted(counts)) or "none"
             raise BagContentError(
                 f"bag {p} has no {t} messages, which a data set needs (it has: {found}); "
@@ -483,13 +482,22 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
     check_label(label)
     if not bags:
         raise BagContentError("no bag given; give one or more bag folders or .mcap files")
-    # A bag of a recording that holds nothing (a recorder killed before it wrote anything,
-    # its bag recovered empty) is skipped beside the others of its recording.
+    # The records a data set needs (X2 and relays) are looked for in each recording, not in
+    # each of its bags: a bag of a recording may hold nothing (a recorder killed before it
+    # wrote anything, its bag recovered empty), or only relays (a recorder restarted after
+    # the last run: the transient-local history it was handed); it is merged with the others
+    # of its recording, each record once.
     opened = [_open_bag(b, scenario, may_be_empty=True) for b in bags]
     for group in recording_groups([b.custom_data for b in opened]):
         members = [opened[i] for i in group]
-        if all(m.x2_count == 0 and m.relay_count == 0 for m in members):
-            _open_bag(members[0].path, scenario)   # raises: no record a data set needs
+        if len(members) == 1:
+            _open_bag(members[0].path, scenario)   # raises if it lacks X2 or relays
+        for t, count in ((topics.X2, "x2_count"), (topics.RELAY, "relay_count")):
+            if not any(getattr(m, count) for m in members):
+                raise BagContentError(
+                    "bags " + ", ".join(str(m.path) for m in members) + f" (one recording) "
+                    f"have no {t} messages, which a data set needs; record the graph's "
+                    "topics (unvail emulate --bag, or the recorder node)")
     opened = [b for b in opened if b.x2_count or b.relay_count]
     first = opened[0]
     for b in opened[1:]:
@@ -500,7 +508,9 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
                     f"{what} = {getattr(first.scenario, what)}, {b.path} has "
                     f"{getattr(b.scenario, what)}; convert them separately")
     n = first.scenario.ue_count
-    total = sum(min(b.x2_count, b.relay_count) for b in opened)
+    total = sum(min(sum(opened[i].x2_count for i in group),
+                    sum(opened[i].relay_count for i in group))
+                for group in recording_groups([b.custom_data for b in opened]))
     out: dict[str, np.ndarray] = {"queue_lengths": np.empty((total, n), np.int16),
                                   "ue_sectors": np.empty((total, n), np.int8)}
     for name in ("active_ue", "uav_sector_before", "ue", "move"):
