@@ -189,6 +189,7 @@ class BsNode(GraphNode):
         """Set the clocks of ``nodes`` (same process) as ``/clock`` is published, in place of
         their ``/clock`` subscriptions (see ``unvail_ros.sim_time.ClockSetter.drive``)."""
         self._set_clock.drive(nodes)
+        self._watch.same_process(n.get_name() for n in nodes)
 
     # -- start-up ------------------------------------------------------------------------------
     def missing_matches(self) -> list[str]:

@@ -42,7 +42,7 @@ gives up after ``response_timeout + rejoin_timeout`` without an answer.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, Protocol
 
 from rclpy.clock import Clock, ClockType
@@ -146,6 +146,8 @@ class FaultWatch:
         self._progress_at = 0.0
         self._stall_logged = False
         self._timer: Any = None
+        #: keys of the peers in the BS's own process (``same_process``)
+        self._local: set[str] = set()
 
     # -- heartbeats and matches ----------------------------------------------------------------
     def bind(self, key: str, answers: Any, beats: Any) -> None:
@@ -166,11 +168,18 @@ class FaultWatch:
 
         return on_heartbeat
 
+    def same_process(self, names: Iterable[str]) -> None:
+        """The nodes named ``names`` run in the BS's own process (the in-process graph): they
+        cannot be restarted apart from it, so their answers are not looked at for it."""
+        self._local |= {name for name in names if name in self.peers}
+
     def restarted(self, key: str) -> bool:
         """Whether ``key`` was restarted since the last look: a writer of its answer topic is
         matched that was not (then it is lost, and the graph held). The BS asks before it
         takes an answer of ``key``: a new process's writer is matched before its first sample
         is delivered, so its answers are never taken for the old process's."""
+        if key in self._local:
+            return False
         peer = self.peers[key]
         count = (peer.answers or peer.beats).get_publisher_count()
         if count > peer.writers and peer.matched and self.running:
