@@ -490,10 +490,10 @@ def samples_from_bags(bags: Sequence[str | Path], *, scenario: ScenarioConfig | 
     opened = [_open_bag(b, scenario, may_be_empty=True) for b in bags]
     for group in recording_groups([b.custom_data for b in opened]):
         members = [opened[i] for i in group]
-        if len(members) == 1:
-            _open_bag(members[0].path, scenario)   # raises if it lacks X2 or relays
         for t, count in ((topics.X2, "x2_count"), (topics.RELAY, "relay_count")):
             if not any(getattr(m, count) for m in members):
+                if len(members) == 1:   # the error of one bag, naming what it has
+                    _open_bag(members[0].path, scenario)
                 raise BagContentError(
                     "bags " + ", ".join(str(m.path) for m in members) + f" (one recording) "
                     f"have no {t} messages, which a data set needs; record the graph's "
