@@ -71,8 +71,18 @@ class Launcher:
         self.shm_of_nodes |= shm_files_of(list(pids.values()))
 
     def shm_left(self) -> list[str]:
+        """The shared-memory files the nodes used and left: unused now, and not kept by the
+        launcher because another process used them when it cleaned up (port files are shared
+        by every domain on the host: a process of another graph, say a chaos trial, may map
+        one the nodes used, and leave it when it is killed after the launcher ended)."""
         assert self.shm_of_nodes, "the nodes used no shared memory?"
-        return shm_leftovers(self.shm_before, among=self.shm_of_nodes)
+        kept: set[str] = set()
+        for line in self.lines:
+            if m := re.match(r"^kept \d+ new Fast DDS shared-memory files other processes "
+                             r"still use: (.*)$", line):
+                kept |= set(m[1].split())
+        return [n for n in shm_leftovers(self.shm_before, among=self.shm_of_nodes)
+                if n not in kept]
 
     def finish(self, timeout: float = 120.0) -> int:
         try:

@@ -24,9 +24,12 @@ def test_only_new_unused_files_are_removed(tmp_path: Path) -> None:
         fcntl.flock(held, fcntl.LOCK_EX)  # a live participant holds this segment
         # WHEN the leftovers are cleaned
         assert "fastrtps_fedcba9876543210" not in shm_leftovers(before, tmp_path)
-        removed = clean_shm(before, tmp_path)
-    # THEN the new unused ones are gone; the old file, the held segment and others stay
-    assert removed == 4
+        done = clean_shm(before, tmp_path)
+    # THEN the new unused ones are gone; the old file, the held segment and others stay, and
+    # the held segment is named as kept in use
+    assert sorted(done.removed) == ["fastrtps_0123456789abcdef", "fastrtps_0123456789abcdef_el",
+                                    "fastrtps_port7411", "sem.fastrtps_port7411_mutex"]
+    assert done.kept == ("fastrtps_fedcba9876543210", "fastrtps_fedcba9876543210_el")
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "fastrtps_fedcba9876543210", "fastrtps_fedcba9876543210_el", "fastrtps_port7400",
         "unrelated_file"]

@@ -12,12 +12,14 @@ import contextlib
 import os
 import random
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import LaunchError
 
 __all__ = [
     "free_domain_id", "domain_in_use", "shm_files", "shm_files_of", "shm_leftovers", "clean_shm",
+    "ShmCleanup",
 ]
 
 #: Fast DDS: ports of domain d are 7400 + 250 d + offset, offset < 250 (RTPS well-known ports).
@@ -109,6 +111,31 @@ def shm_files_of(pids: Sequence[int], directory: Path = _SHM_DIR) -> set[str]:
                      if (directory / f"{n}{s}").exists()}
 
 
+def _shm_sort(before: set[str], directory: Path,
+              among: set[str] | None) -> tuple[list[str], list[str]]:
+    """The Fast DDS files created since ``before``, sorted in one look into (not used by any
+    live process, used by one: mapped, or a lock file locked)."""
+    new = shm_files(directory) - before
+    if among is not None:
+        new &= among
+    if not new:
+        return [], []
+    mapped = _mapped(directory)
+    unused: list[str] = []
+    used: list[str] = []
+    for name in sorted(new):
+        if name in mapped:
+            used.append(name)
+        elif name.endswith(("_el", "_sl")):
+            (used if name[:-3] in mapped or _locked(directory / name) else unused).append(name)
+        elif any((directory / f"{name}{s}").exists() and _locked(directory / f"{name}{s}")
+                 for s in ("_el", "_sl")):
+            used.append(name)
+        else:
+            unused.append(name)
+    return unused, used
+
+
 def shm_leftovers(before: set[str], directory: Path = _SHM_DIR,
                   among: set[str] | None = None) -> list[str]:
     """Fast DDS shared-memory files created since ``before`` (a ``shm_files`` listing) that
@@ -119,36 +146,32 @@ def shm_leftovers(before: set[str], directory: Path = _SHM_DIR,
     ``<name>_el``/``_sl`` locked. A participant killed with SIGKILL leaves all of them; one
     that exits cleanly still leaves some port files (Fast DDS 2.14 removes only their lock
     file), which ``fastdds shm clean`` does not see because it looks at lock files only.
-    ``among``: consider only these names (e.g. ``shm_files_of`` the nodes of one launch).
+    Port numbers are few and shared by every domain on the host: a port file the nodes of one
+    graph used may also be used by another graph's process, and be left when that one is
+    killed. ``among``: consider only these names (e.g. ``shm_files_of`` the nodes of one
+    launch).
     """
-    new = shm_files(directory) - before
-    if among is not None:
-        new &= among
-    if not new:
-        return []
-    mapped = _mapped(directory)
-    out = []
-    for name in sorted(new):
-        if name in mapped:
-            continue
-        if name.endswith(("_el", "_sl")):
-            if name[:-3] in mapped or _locked(directory / name):
-                continue
-        elif any((directory / f"{name}{s}").exists() and _locked(directory / f"{name}{s}")
-                 for s in ("_el", "_sl")):
-            continue
-        out.append(name)
-    return out
+    return _shm_sort(before, directory, among)[0]
 
 
-def clean_shm(before: set[str], directory: Path = _SHM_DIR) -> int:
-    """Remove ``shm_leftovers(before)``; returns how many files were removed."""
-    removed = 0
-    for name in shm_leftovers(before, directory):
+@dataclass(frozen=True)
+class ShmCleanup:
+    """What ``clean_shm`` did: the files it removed, and the new ones it kept because a live
+    process (not one of the caller's, which are gone by then) still used them."""
+
+    removed: tuple[str, ...]
+    kept: tuple[str, ...]
+
+
+def clean_shm(before: set[str], directory: Path = _SHM_DIR) -> ShmCleanup:
+    """Remove ``shm_leftovers(before)``; say what was removed and what was kept in use."""
+    unused, used = _shm_sort(before, directory, None)
+    removed = []
+    for name in unused:
         with contextlib.suppress(FileNotFoundError):
             (directory / name).unlink()
-            removed += 1
-    return removed
+            removed.append(name)
+    return ShmCleanup(tuple(removed), tuple(used))
 
 
 # -- the nodes ------------------------------------------------------------------------------------

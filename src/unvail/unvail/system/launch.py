@@ -127,6 +127,9 @@ class LaunchResult:
     respawns: int = 0
     bags: list[Path] = field(default_factory=list)
     shm_removed: int = 0
+    #: new shared-memory files kept at the end because a live process (not a node of this
+    #: launch: they are gone by then) still used them
+    shm_kept: tuple[str, ...] = ()
     pids: dict[str, int] = field(default_factory=dict)
     #: set when a node failed before the graph started (2: its parameters; 3: otherwise)
     early_failure: int | None = None
@@ -414,7 +417,8 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                 say(f"recorder ended with {describe_code(recorder.poll())} without closing "
                     f"its bag {result.bags[-1]}")
                 _recover_quietly(result.bags[-1], scenario, options.bag, say)
-            result.shm_removed = clean_shm(shm_before)
+            cleanup = clean_shm(shm_before)
+            result.shm_removed, result.shm_kept = len(cleanup.removed), cleanup.kept
     code = result.bs_code
     result.exit_code = 128 - code if code is not None and code < 0 else (code or 0)
     if result.early_failure is not None:
@@ -426,6 +430,9 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
         f"({time.monotonic() - start:.1f} s)"
         + (f"; removed {result.shm_removed} Fast DDS shared-memory files the nodes left"
            if result.shm_removed else ""))
+    if result.shm_kept:
+        say(f"kept {len(result.shm_kept)} new Fast DDS shared-memory files other processes "
+            f"still use: {' '.join(result.shm_kept)}")
     return result
 
 
