@@ -88,3 +88,70 @@ def test_node_rejects_bad_parameter(ros_domain_id: int) -> None:
             BsNode(context=context, parameter_overrides=[Parameter("telemetry_period", value=-3)])
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def _clock_graph(cfg: ScenarioConfig, tool: bool) -> tuple[int, list[int]]:
+    """Run ``cfg`` in one process, with a tool node subscribed to /clock before the start
+    (``tool``); the BS's count of /clock messages and the times the tool received."""
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from unvail.runs.runner import _parameters
+    from unvail_bs.bs_node import BsNode
+    from unvail_ros.node_main import spin_until_done
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    received: list[int] = []
+    try:
+        bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
+        uav = UavNode(context=context, policy=ExpertPolicy(),
+                      parameter_overrides=_parameters(cfg))
+        ues = [UeNode(node_name=f"ue_{i}", context=context,
+                      parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
+        nodes = [bs, uav, *ues]
+        bs.drive_clocks([uav, *ues])
+        if tool:
+            viewer = rclpy.create_node("viewer", context=context)
+            viewer.create_subscription(
+                Clock, "/clock",
+                lambda m: received.append(m.clock.sec * 10**9 + m.clock.nanosec), 10000)
+            nodes.append(viewer)
+            deadline = time.monotonic() + 30
+            while bs.clock_pub.get_subscription_count() < 1:   # matched before the start
+                assert time.monotonic() < deadline, "the viewer never matched /clock"
+                time.sleep(0.01)
+        executor = EventsExecutor(context=context)
+        for n in nodes:
+            executor.add_node(n)
+        spin_until_done(executor, bs.done)
+        if tool:   # the last messages may still be on their way to the viewer
+            deadline = time.monotonic() + 30
+            while len(received) < bs.clock_messages and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+        sent = bs.clock_messages
+        for n in nodes:
+            n.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    return sent, received
+
+
+def test_clock_goes_out_only_while_something_subscribes(ros_domain_id: int) -> None:
+    # GIVEN a small scenario, run in one process (no node of the graph subscribes /clock)
+    cfg = small(PAPER, seed=5).replace(frames=1)
+    # WHEN a viewer subscribes /clock before the start, THEN it gets one /clock per event, in
+    # order (every event's start time)
+    sent, received = _clock_graph(cfg, tool=True)
+    assert sent == cfg.events_per_frame and len(received) == sent
+    assert received == sorted(received) and len(set(received)) == sent
+    # AND with nobody subscribed, no /clock goes out at all
+    assert _clock_graph(cfg, tool=False) == (0, [])

@@ -61,6 +61,10 @@ __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
            "EXIT_INCONSISTENT"]
 
 
+#: Without a recorder, how often (in events) the BS looks whether a tool subscribes /clock.
+CLOCK_LOOK_EVENTS = 32
+
+
 class BsNode(GraphNode):
     """Drives the lockstep graph. ``done`` completes when every run has ended."""
 
@@ -121,6 +125,12 @@ class BsNode(GraphNode):
         self.x2_pub = self.create_publisher(fma, topics.X2, PROTOCOL_QOS)
         self.fm_pub = self.create_publisher(fma, topics.FRAME_METRICS, TELEMETRY_QOS)
         self._send_clock = raw_publish(self.clock_pub)
+        # /clock goes out only while something subscribes it (no node of the graph does, see
+        # docs/interfaces.md): always with a recorder (its bag holds every /clock), otherwise
+        # while a tool (RViz, Foxglove, `ros2 topic`) is matched, looked at every
+        # CLOCK_LOOK_EVENTS events. A /clock that nobody takes still costs a publish per event.
+        self._clock_heard = bool(self.extra_subscribers)
+        self.clock_messages = 0   # how many /clock messages went out
         self._send_poll = [raw_publish(p) for p in self.poll_pubs]
         self._send_x2 = raw_publish(self.x2_pub)
         self._init_scene()
@@ -294,7 +304,11 @@ class BsNode(GraphNode):
         self._index = (run, attempt, frame, event, t)
         ns = ros_time_ns(run, t, self._span)
         self._set_clock(ns)
-        self._send_clock(encode_clock(ns))
+        if not event % CLOCK_LOOK_EVENTS and not self.extra_subscribers:
+            self._clock_heard = self.clock_pub.get_subscription_count() > 0
+        if self._clock_heard:
+            self._send_clock(encode_clock(ns))
+            self.clock_messages += 1
         self._dropped = 0.0
         period = self.telemetry_period
         na = self._next_arrival
