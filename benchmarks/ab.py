@@ -16,8 +16,11 @@ alternate, A B A B ..., ``--repeat`` times each, and two things are measured per
   colcon-built executables of that tree, as ``unvail launch``), events/s from the BS's
   ``summary.json`` (its start-up excluded).
 
-It prints each side's median, minimum and maximum and the ratio of the medians B/A. The machine
-may be loaded by other processes: both sides come from this run, interleaved. Always exits 0
+It prints each side's median, minimum and maximum, the ratio of the medians B/A, and the median
+of the ratios of each pair (B's measurement over the A measurement just before it: slow drift
+of the machine cancels). The order alternates, A B B A A B ..., so neither side always runs
+second. The machine may be loaded by other processes: both sides come from this run,
+interleaved. Always exits 0
 unless an argument is invalid or a side fails to run.
 """
 
@@ -118,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         got: dict[tuple[str, str], list[float]] = {(s, k): [] for s in sides for k in kinds}
         for i in range(a.repeat):
             for kind, frames in kinds.items():
-                for side, tree in sides.items():
+                order = ("A", "B") if i % 2 == 0 else ("B", "A")
+                for side in order:
+                    tree = sides[side]
                     eps = _measure(tree, kind, config, frames, a.bag)
                     got[(side, kind)].append(eps)
                     print(f"repeat {i + 1}/{a.repeat} {kind:9s} {side}: {eps:8.0f} events/s",
@@ -127,12 +132,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{a.frames} (in-process) / {a.process_frames} (processes), "
           f"{'with' if a.bag else 'without'} a recorder; {a.repeat} runs each, interleaved")
     print(f"{'graph':10s} {'A median':>9s} {'(min-max)':>15s} {'B median':>9s} "
-          f"{'(min-max)':>15s} {'B/A':>6s}")
+          f"{'(min-max)':>15s} {'B/A':>6s} {'pairs':>6s}")
     for kind in kinds:
         ma, mb = (statistics.median(got[(s, kind)]) for s in ("A", "B"))
         ra = f"{min(got[('A', kind)]):.0f}-{max(got[('A', kind)]):.0f}"
         rb = f"{min(got[('B', kind)]):.0f}-{max(got[('B', kind)]):.0f}"
-        print(f"{kind:10s} {ma:9.0f} {ra:>15s} {mb:9.0f} {rb:>15s} {mb / ma:6.3f}")
+        pairs = statistics.median(b / a for a, b in zip(got[("A", kind)], got[("B", kind)],
+                                                        strict=True))
+        print(f"{kind:10s} {ma:9.0f} {ra:>15s} {mb:9.0f} {rb:>15s} {mb / ma:6.3f} "
+              f"{pairs:6.3f}")
     return 0
 
 
