@@ -29,7 +29,9 @@ from .summary import END_REASONS, RunStatus
 from .uav import UavModel
 from .ue import UeModel
 
-__all__ = ["RunResult", "EventSink", "make_ues", "make_uav", "run_direct", "END_REASONS"]
+__all__ = [
+    "RunResult", "EventSink", "RunStepper", "make_ues", "make_uav", "run_direct", "END_REASONS",
+]
 
 #: What one run produced: the run-status record every engine shares (``unvail_model.summary``).
 RunResult = RunStatus
@@ -73,24 +75,25 @@ def run_direct(scenario: ScenarioConfig, policy: Policy, run: int, frames: int, 
     ``ExpertPolicy`` without a ``sink``, reads the same rules from tables the model objects build
     (see ``_expert_steps``) and hands ``RunMetrics`` a frame's sums at once.
     """
-    sectors = scenario.sectors_for_run(run)
-    ues = make_ues(scenario, run, sectors)
-    uav = make_uav(scenario, run, sectors)
-    clock = EventClock(scenario, run, frames)
-    metrics = RunMetrics(run, scenario.packet_length)
-    policy.reset(scenario, sectors)
-    result = RunResult(run=run)
     if sink is None and type(policy) is ExpertPolicy:
-        event, t, result.end_reason = _run_expert(scenario, ues, uav, metrics, clock.total_events,
-                                                  on_frame, should_stop)
+        sectors = scenario.sectors_for_run(run)
+        ues = make_ues(scenario, run, sectors)
+        uav = make_uav(scenario, run, sectors)
+        metrics = RunMetrics(run, scenario.packet_length)
+        total = EventClock(scenario, run, frames).total_events
+        policy.reset(scenario, sectors)
+        event, t, reason = _run_expert(scenario, ues, uav, metrics, total, on_frame,
+                                       should_stop)
     else:
-        event, t, result.end_reason = _run_steps(scenario, policy, run, sectors, ues, uav,
-                                                 metrics, clock.total_events, sink, on_frame,
-                                                 should_stop)
+        stepper = RunStepper(scenario, run, frames, records=sink is not None)
+        metrics = stepper.metrics
+        policy.reset(scenario, stepper.sectors)
+        event, t, reason = _run_steps(stepper, policy, sink, on_frame, should_stop)
+    result = RunResult(run=run)
+    result.end_reason = reason
     last = metrics.close_frame()
     if last is not None and on_frame is not None:
         on_frame(last)
-    clock.time, clock.event = t, event
     result.frames = metrics.frames
     result.events = event
     result.longest_session = metrics.longest_session
@@ -98,64 +101,136 @@ def run_direct(scenario: ScenarioConfig, policy: Policy, run: int, frames: int, 
     return result
 
 
-def _run_steps(scenario: ScenarioConfig, policy: Policy, run: int, sectors: tuple[int, ...],
-               ues: list[UeModel], uav: UavModel, metrics: RunMetrics, total: int,
-               sink: EventSink | None, on_frame: Callable[[FrameMetrics], None] | None,
-               should_stop: Callable[[], bool] | None) -> tuple[int, float, str]:
-    """The step-by-step loop (any policy, any sink): SPEC.md's event through the public
-    methods the ROS nodes call. Returns ``(events, end time, end reason)``."""
-    decide = policy.decide
-    act = uav.act
-    service_time_of = uav.service_time
-    add_event = metrics.add_event
-    delay = scenario.decision_delay
-    epf = scenario.events_per_frame
-    no_drops = (0,) * len(ues)
-    q = [len(ue.queue) for ue in ues]  # queue lengths, kept up to date
-    next_arrival = math.inf  # the earliest pending arrival of any UE
-    t = scenario.start_time
-    event = frame = 0
-    while event < total:
-        if event % epf == 0:
-            frame = event // epf
+class RunStepper:
+    """One run of SPEC.md's event, one decision at a time, for a caller that decides (a
+    Gymnasium environment, a person, the step-by-step loop below).
+
+    ``observation`` is what step 2 observes at the current event (its arrivals, steps 0-1,
+    are done); ``step(ue, move)`` runs steps 3-7 of it with that decision, then the next
+    event's arrivals, and returns the frame row the event closed (or ``None``). ``done`` once
+    the run completed or the battery is empty (``end_reason``). The same model objects as the
+    nodes, called in the same order: ``_run_steps`` is this loop with a policy deciding.
+    ``records``: keep each event's ``EventRecord`` and the UEs' drops in ``record``/``drops``.
+    """
+
+    __slots__ = ("scenario", "run", "sectors", "ues", "uav", "metrics", "total", "t", "event",
+                 "frame", "end_reason", "records", "record", "record_drops", "drops", "dropped",
+                 "queue_lengths", "new_frame", "delivered", "service_time", "energy", "_q",
+                 "_next_arrival", "_no_drops", "_epf", "_delay")
+
+    def __init__(self, scenario: ScenarioConfig, run: int, frames: int,
+                 records: bool = False) -> None:
+        self.scenario, self.run = scenario, run
+        self.sectors = scenario.sectors_for_run(run)
+        self.ues = make_ues(scenario, run, self.sectors)
+        self.uav = make_uav(scenario, run, self.sectors)
+        self.metrics = RunMetrics(run, scenario.packet_length)
+        self.total = EventClock(scenario, run, frames).total_events
+        self.t = scenario.start_time
+        self.event = self.frame = 0
+        self.end_reason: str | None = None if self.total else "completed"
+        self.records = records
+        self.record: EventRecord | None = None
+        self.record_drops: tuple[int, ...] = ()
+        self._no_drops = (0,) * len(self.ues)
+        self.drops, self.dropped = self._no_drops, 0
+        #: what the last step did: a packet delivered, its service time, the event's energy
+        self.delivered, self.service_time, self.energy = False, 0.0, 0.0
+        self.new_frame = False   # whether the current event starts a frame
+        self._epf, self._delay = scenario.events_per_frame, scenario.decision_delay
+        self._q = [len(ue.queue) for ue in self.ues]   # queue lengths, kept up to date
+        self._next_arrival = math.inf   # the earliest pending arrival of any UE
+        self.queue_lengths: tuple[int, ...] = tuple(self._q)
+        if self.end_reason is None:
+            self._arrivals()
+
+    @property
+    def done(self) -> bool:
+        return self.end_reason is not None
+
+    @property
+    def observation(self) -> Observation:
+        """What the UAV observes at the current event (step 2)."""
+        uav = self.uav
+        return Observation(self.queue_lengths, self.sectors, uav.sector, uav.active_ue,
+                           self.event)
+
+    def _arrivals(self) -> None:
+        """Steps 0-1 of the current event: a new frame's packets, the arrivals before ``t``."""
+        ues, t = self.ues, self.t
+        self.new_frame = self.event % self._epf == 0
+        if self.new_frame:
+            self.frame = frame = self.event // self._epf
             start = 0.0 if frame == 0 else t
             for ue in ues:
                 ue.start_frame(frame, start)
-            next_arrival = min([ue.next_arrival for ue in ues])
-            if should_stop is not None and event and should_stop():
-                return event, t, "interrupted"
-        if next_arrival < t:
-            drops = tuple([ue.advance_to(t) for ue in ues])
-            next_arrival = min([ue.next_arrival for ue in ues])
-            q = [len(ue.queue) for ue in ues]
-            dropped = sum(drops)
+            self._next_arrival = min([ue.next_arrival for ue in ues])
+        if self._next_arrival < t:
+            self.drops = drops = tuple([ue.advance_to(t) for ue in ues])
+            self._next_arrival = min([ue.next_arrival for ue in ues])
+            self._q = [len(ue.queue) for ue in ues]
+            self.queue_lengths = tuple(self._q)
+            self.dropped = sum(drops)
         else:  # no UE has a packet arriving before t: step 1 would change nothing
-            drops, dropped = no_drops, 0
-        queue_lengths = tuple(q)
-        active = uav.active_ue
-        k, m = decide(Observation(queue_lengths, sectors, uav.sector, active, event))
-        action = act(k, m)
-        demand = ues[k].serve()
+            self.drops, self.dropped = self._no_drops, 0
+
+    def step(self, ue: int, move: int) -> FrameMetrics | None:
+        """Steps 3-7 of the current event with the decision ``(ue, move)`` (``UavModel.act``
+        checks it), then the next event's arrivals; the frame row this event closed."""
+        if self.end_reason is not None:
+            raise RuntimeError(f"run {self.run} is over ({self.end_reason}): start another")
+        uav, t, event = self.uav, self.t, self.event
+        observed, active = self.queue_lengths, uav.active_ue
+        action = uav.act(ue, move)
+        demand = self.ues[ue].serve()
         if demand is None:
             service = 0.0
-            dt = delay
+            dt = self._delay
         else:
-            service = dt = service_time_of(demand, action.distance)
-            q[k] = len(ues[k].queue)
+            service = dt = uav.service_time(demand, action.distance)
+            self._q[ue] -= 1
+            self.queue_lengths = tuple(self._q)
+        if self.records:
+            self.record = EventRecord(
+                self.run, self.frame, event, t, observed, active, action.sector_before, ue,
+                move, action.sector, action.distance, demand is not None,
+                demand if demand is not None else 0.0, service, action.energy, uav.battery,
+                self.dropped)
+            self.record_drops = self.drops
+        self.delivered, self.service_time, self.energy = demand is not None, service, \
+            action.energy
+        self.t = t = t + dt
+        self.event = event = event + 1
+        closed = self.metrics.add_event(self.frame, self.dropped, demand is not None, service,
+                                        action.energy, action.switched, move != HOVER,
+                                        uav.battery, t)
+        if uav.battery <= 0.0:
+            self.end_reason = "battery_depleted"
+        elif event >= self.total:
+            self.end_reason = "completed"
+        elif event % self._epf == 0 or self._next_arrival < t:
+            self._arrivals()
+        else:  # the common event: no frame starts, no UE has a packet arriving before t
+            self.new_frame = False
+            self.drops, self.dropped = self._no_drops, 0
+        return closed
+
+
+def _run_steps(stepper: RunStepper, policy: Policy, sink: EventSink | None,
+               on_frame: Callable[[FrameMetrics], None] | None,
+               should_stop: Callable[[], bool] | None) -> tuple[int, float, str]:
+    """The step-by-step loop (any policy, any sink): ``RunStepper`` with ``policy`` deciding.
+    Returns ``(events, end time, end reason)``."""
+    decide, step = policy.decide, stepper.step
+    while stepper.end_reason is None:
+        if stepper.new_frame and stepper.event and should_stop is not None and should_stop():
+            return stepper.event, stepper.t, "interrupted"
+        closed = step(*decide(stepper.observation))
         if sink is not None:
-            sink(EventRecord(run, frame, event, t, queue_lengths, active, action.sector_before,
-                             k, m, action.sector, action.distance, demand is not None,
-                             demand if demand is not None else 0.0, service, action.energy,
-                             uav.battery, dropped), drops)
-        t += dt
-        event += 1
-        closed = add_event(frame, dropped, demand is not None, service, action.energy,
-                           action.switched, m != HOVER, uav.battery, t)
+            sink(stepper.record, stepper.record_drops)  # type: ignore[arg-type]
         if closed is not None and on_frame is not None:
             on_frame(closed)
-        if uav.battery <= 0.0:
-            return event, t, "battery_depleted"
-    return event, t, "completed"
+    return stepper.event, stepper.t, stepper.end_reason
 
 
 def _expert_steps(scenario: ScenarioConfig, uav: UavModel,
