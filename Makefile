@@ -7,6 +7,7 @@
 #   make lint       ruff only
 #   make typecheck  mypy only (strict; configured in pyproject.toml)
 #   make ray        the optional Ray extra (`unvail sweep --backend ray`); `make test` installs it
+#   make rl         the optional RL extra (stable-baselines3, the PPO baseline); so does `make test`
 #   make demo       a short run of the emulator (`unvail demo`)
 #   make reproduce  the paper's experiments (`unvail reproduce`)
 #   make bench      every benchmarks/*.py
@@ -22,10 +23,11 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.unvail-installed
 RAY_STAMP := $(VENV)/.unvail-ray-installed
+RL_STAMP := $(VENV)/.unvail-rl-installed
 TEST_TIMEOUT_S ?= 900
 PYTEST_ARGS ?=
 
-.PHONY: venv .venv ray test lint typecheck demo reproduce bench clean distclean
+.PHONY: venv .venv ray rl test lint typecheck demo reproduce bench clean distclean
 
 venv .venv: $(STAMP)
 
@@ -45,6 +47,13 @@ $(RAY_STAMP): requirements-ray.txt $(STAMP)
 	$(PY) -m pip install -qq -r requirements-ray.txt
 	@touch $@
 
+# The RL extra (stable-baselines3), likewise installed by `make test`.
+rl: $(RL_STAMP)
+
+$(RL_STAMP): requirements-rl.txt $(STAMP)
+	$(PY) -m pip install -qq -r requirements-rl.txt
+	@touch $@
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
@@ -53,7 +62,7 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 # pytest's exit code 5 means it collected no test: report it as a failure, never as success.
-test: $(STAMP) $(RAY_STAMP) lint typecheck
+test: $(STAMP) $(RAY_STAMP) $(RL_STAMP) lint typecheck
 	@rc=0; timeout -k 10 $(TEST_TIMEOUT_S) $(PY) -m pytest $(PYTEST_ARGS) || rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5)" >&2; fi; \
 	if [ $$rc -eq 124 ]; then echo "make test: pytest exceeded $(TEST_TIMEOUT_S) s" >&2; fi; \

@@ -59,12 +59,14 @@ PIP_ONLY = {
     "mcap_ros2": "mcap-ros2-support",
     "lz4": "lz4",
     "backports": "backports.zstd",
+    "gymnasium": "gymnasium",
 }
 # Imported module -> pip distribution, for optional extras (imported lazily, with an error
 # that names the extra): pinned in requirements-<extra>.txt and listed in pyproject's
 # [project.optional-dependencies], not required by package.xml (which says so in a comment).
 OPTIONAL_EXTRAS = {
     "ray": "ray",   # unvail sweep --backend ray; requirements-ray.txt
+    "stable_baselines3": "stable-baselines3",   # the PPO baseline; requirements-rl.txt
 }
 # Standard-library modules of newer Pythons, imported with a fallback (compression.zstd: 3.14).
 NEWER_STDLIB = {"compression"}

@@ -16,6 +16,10 @@
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>unvail_model</exec_depend>
+  <!-- Run dependency without a rosdep key, installed by pip from requirements.txt:
+       gymnasium (unvail_policy.env, the scenario as a Gymnasium environment). -->
+  <!-- Optional, not a run dependency: stable-baselines3, the pip extra `rl` of the PPO
+       baseline (requirements-rl.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 
