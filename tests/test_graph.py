@@ -134,10 +134,10 @@ def _clock_graph(cfg: ScenarioConfig, tool: bool) -> tuple[int, list[int]]:
         spin_until_done(executor, bs.done)
         if tool:   # the last messages may still be on their way to the viewer
             deadline = time.monotonic() + 30
-            while len(received) < bs.clock_messages and time.monotonic() < deadline:
+            while len(received) < bs.clock_out.sent and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.05)
         executor.shutdown()
-        sent = bs.clock_messages
+        sent = bs.clock_out.sent
         for n in nodes:
             n.destroy_node()
     finally:

@@ -43,12 +43,12 @@ from unvail_model.orbit import HOVER
 from unvail_model.output import FramesWriter
 from unvail_model.summary import Failure, RunStatus, write_summary
 from unvail_ros import topics
-from unvail_ros.codec import RecordCodec, encode_clock, raw_publish
+from unvail_ros.codec import RecordCodec, raw_publish
 from unvail_ros.graph_node import GraphNode
 from unvail_ros.node_main import run_node
 from unvail_ros.params import declare_scenario
 from unvail_ros.qos import CLOCK_QOS, LIVELINESS_QOS, PROTOCOL_QOS, TELEMETRY_QOS
-from unvail_ros.sim_time import ClockSetter
+from unvail_ros.sim_time import ClockOut, ClockSetter
 
 from . import checks
 from .faults import EXIT_INCONSISTENT, EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
@@ -59,10 +59,6 @@ from .session import ask_policy, restore, session_record
 
 __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
            "EXIT_INCONSISTENT"]
-
-
-#: Without a recorder, how often (in events) the BS looks whether a tool subscribes /clock.
-CLOCK_LOOK_EVENTS = 32
 
 
 class BsNode(GraphNode):
@@ -124,13 +120,7 @@ class BsNode(GraphNode):
                           for i in range(n)]
         self.x2_pub = self.create_publisher(fma, topics.X2, PROTOCOL_QOS)
         self.fm_pub = self.create_publisher(fma, topics.FRAME_METRICS, TELEMETRY_QOS)
-        self._send_clock = raw_publish(self.clock_pub)
-        # /clock goes out only while something subscribes it (no node of the graph does, see
-        # docs/interfaces.md): always with a recorder (its bag holds every /clock), otherwise
-        # while a tool (RViz, Foxglove, `ros2 topic`) is matched, looked at every
-        # CLOCK_LOOK_EVENTS events. A /clock that nobody takes still costs a publish per event.
-        self._clock_heard = bool(self.extra_subscribers)
-        self.clock_messages = 0   # how many /clock messages went out
+        self.clock_out = ClockOut(self.clock_pub, always=bool(self.extra_subscribers))
         self._send_poll = [raw_publish(p) for p in self.poll_pubs]
         self._send_x2 = raw_publish(self.x2_pub)
         self._init_scene()
@@ -304,11 +294,7 @@ class BsNode(GraphNode):
         self._index = (run, attempt, frame, event, t)
         ns = ros_time_ns(run, t, self._span)
         self._set_clock(ns)
-        if not event % CLOCK_LOOK_EVENTS and not self.extra_subscribers:
-            self._clock_heard = self.clock_pub.get_subscription_count() > 0
-        if self._clock_heard:
-            self._send_clock(encode_clock(ns))
-            self.clock_messages += 1
+        self.clock_out(event, ns)
         self._dropped = 0.0
         period = self.telemetry_period
         na = self._next_arrival

@@ -36,6 +36,7 @@ times every clock shows are the same, the cost per event is higher.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from rclpy.clock import ROSClock
 from rclpy.node import Node
@@ -43,8 +44,11 @@ from rclpy.node import Node
 from unvail_model.clock import ros_time_ns
 
 from . import compat, topics
+from .codec import encode_clock, raw_publish
 
-__all__ = ["use_raw_clock", "share_clock", "ClockSetter", "RecordClock", "sim_time_active"]
+__all__ = [
+    "use_raw_clock", "share_clock", "ClockSetter", "RecordClock", "ClockOut", "sim_time_active",
+]
 
 #: The node attribute that holds its ``RecordClock`` (``ClockSetter.drive`` switches it off).
 _RECORD_CLOCK_ATTR = "_unvail_record_clock"
@@ -150,3 +154,29 @@ class RecordClock:
         setter = self._set
         if setter is not None:
             setter(ros_time_ns(int(run), t, self._span))
+
+
+class ClockOut:
+    """The BS's ``/clock``: ``clock_out(event, ns)`` publishes the time of each event, but only
+    while something takes it. No node of the graph subscribes ``/clock`` (above), and a
+    ``/clock`` nobody takes still costs a publish per event. ``always`` (a recorder: its bag
+    holds every ``/clock``) publishes every one; otherwise the publisher's matched count is
+    looked at every ``LOOK_EVENTS`` events, so a tool (RViz, Foxglove, ``ros2 topic``) that
+    subscribes mid-run gets ``/clock`` from at most that many events later. ``sent`` counts
+    the messages."""
+
+    __slots__ = ("_publisher", "_send", "_always", "_heard", "sent")
+
+    LOOK_EVENTS = 32
+
+    def __init__(self, publisher: Any, always: bool) -> None:
+        self._publisher, self._send = publisher, raw_publish(publisher)
+        self._always = self._heard = always
+        self.sent = 0
+
+    def __call__(self, event: int, ns: int) -> None:
+        if not self._always and not event % self.LOOK_EVENTS:
+            self._heard = self._publisher.get_subscription_count() > 0
+        if self._heard:
+            self._send(encode_clock(ns))
+            self.sent += 1
