@@ -21,7 +21,7 @@ SECTORS = PAPER.ue_sectors
 
 
 def test_names_build_policies() -> None:
-    assert POLICY_NAMES == ("expert", "bc", "max_queue", "round_robin", "max_weight",
+    assert POLICY_NAMES == ("expert", "bc", "rl", "max_queue", "round_robin", "max_weight",
                             "nearest", "proportional_fair", "human")
     assert isinstance(make_policy("expert"), ExpertPolicy)
     assert isinstance(make_policy("max_queue"), MaxQueuePolicy)
@@ -34,7 +34,7 @@ def test_names_build_policies() -> None:
 
 def test_unknown_name_lists_the_choices() -> None:
     with pytest.raises(PolicyError, match="unknown policy 'greedy'; choose one of expert, bc, "
-                                          "max_queue, round_robin"):
+                                          "rl, max_queue, round_robin"):
         make_policy("greedy")
 
 

@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dataset": ("unvail.commands.dataset", "convert expert bags into a training set"),
     "record": ("unvail.commands.record", "record the paper's expert training and test bags"),
     "train": ("unvail.commands.train", "train a behavioural-cloning policy on a data set"),
+    "train-rl": ("unvail.commands.train_rl", "train the PPO baseline on unvail/Relay-v0"),
     "evaluate": ("unvail.commands.evaluate", "closed-loop evaluation of a policy vs the expert"),
     "demo": ("unvail.commands.demo", "the whole pipeline on a small embedded default"),
     "reproduce": ("unvail.commands.reproduce", "the whole pipeline at the paper's full scale"),

@@ -30,10 +30,12 @@ Rewards (``reward=``), per step unless said:
 An episode is one run of ``frames`` frames (default: the scenario's; ``frames=1`` for
 one-frame episodes). ``reset(seed=s)`` starts run 0 of the scenario with seed ``s``;
 ``reset()`` the next run of the same seed (run 1, 2, ... as a data set's runs), and
-``options={"run": r}`` run ``r``. The episode is ``terminated`` when the battery is empty and
-``truncated`` when its frames are done. ``info`` holds ``run``, ``event``, ``time``, at the
-step that closes a frame ``frame_metrics`` (that ``frames.csv`` row), and after ``reset``
-``dropped``, the drops before the first decision (no step's reward counts them).
+``options={"run": r}`` run ``r``; ``options={"scenario": cfg}`` switches to another scenario
+of the same layout (UEs, sectors, queue limit), say other arrival rates. The episode is
+``terminated`` when the battery is empty and ``truncated`` when its frames are done.
+``info`` holds ``run``, ``event``, ``time``, at the step that closes a frame ``frame_metrics``
+(that ``frames.csv`` row), and after ``reset`` ``dropped``, the drops before the first decision
+(no step's reward counts them).
 """
 
 from __future__ import annotations
@@ -113,6 +115,8 @@ class RelayEnv(gym.Env[dict[str, Any], Any]):
             if run < 0:
                 raise ValueError(f"options['run'] must be >= 0, not {run}")
         self._run = run
+        if options and "scenario" in options:   # another scenario of the same layout
+            self._use(options["scenario"])
         scenario = self.scenario if self._seed == self.scenario.seed else \
             self.scenario.replace(seed=self._seed)
         self._stepper = st = RunStepper(scenario, run, self.frames)
@@ -143,6 +147,17 @@ class RelayEnv(gym.Env[dict[str, Any], Any]):
         terminated = st.end_reason == "battery_depleted"
         truncated = st.end_reason == "completed"
         return self._observe(st), reward, terminated, truncated, info
+
+    def _use(self, scenario: ScenarioConfig) -> None:
+        s = self.scenario
+        for what in ("ue_count", "sector_count", "queue_limit"):
+            if getattr(scenario, what) != getattr(s, what):
+                raise ValueError(f"options['scenario'] has {what} {getattr(scenario, what)}; "
+                                 f"the environment's spaces were made for {getattr(s, what)}")
+        if scenario.battery_max > s.battery_max:
+            raise ValueError("options['scenario'] has a larger battery_max than the "
+                             "environment's observation space allows")
+        self.scenario = scenario
 
     def expert_action(self) -> int:
         """The expert's choice at the current event (SPEC.md's rule on what the agent sees):

@@ -4,8 +4,9 @@ Subscribes the X2 scheduling information (``/x2/scheduling``: every UE's buffer 
 sector), asks its policy for ``(ue, move)``, charges energy and moves (``unvail_model.UavModel``),
 grants the UE (``/ue_<k>/grant``), receives its packet (``/ue_<k>/uplink``) and relays it to the
 BS (``/uav/relay``). Publishes ``/uav/pose`` and ``/uav/battery`` every ``telemetry_period``
-events. The policy is the ``policy`` parameter (``expert``, ``bc`` with ``model_path``, or a
-baseline); any object with ``reset`` and ``decide`` plugs in without touching this node.
+events. The policy is the ``policy`` parameter (``expert``, ``bc`` or ``rl`` with
+``model_path``, or a baseline); any object with ``reset`` and ``decide`` plugs in without
+touching this node.
 
     ros2 run unvail_uav uav_node --ros-args --params-file config/paper.yaml -p policy:=expert
 """
@@ -45,8 +46,8 @@ class UavNode(GraphNode):
         super().__init__(node_name, context=context, parameter_overrides=parameter_overrides,
                          automatically_declare_parameters_from_overrides=False, **kwargs)
         declare(self, "policy", "expert",
-                "scheduler: expert, bc (needs model_path), max_queue, round_robin")
-        declare(self, "model_path", "", "checkpoint folder of the bc policy")
+                "scheduler: expert, bc or rl (need model_path), max_queue, round_robin, ...")
+        declare(self, "model_path", "", "checkpoint folder of the bc or rl policy")
         declare(self, "telemetry_period", 10,
                 "publish pose and battery every this many events; 0: off")
         self.scenario = s = declare_scenario(self)

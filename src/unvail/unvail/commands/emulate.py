@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first-run", type=int, default=0, help="index of the first run")
     p.add_argument("--policy", default="expert",
                    help="expert (default), bc (with --model), max_queue, round_robin")
-    p.add_argument("--model", default=None, help="checkpoint folder for --policy bc")
+    p.add_argument("--model", default=None, help="checkpoint folder for --policy bc or rl")
     p.add_argument("--out", type=Path, default=None, help="write frames.csv, summary.json here")
     p.add_argument("--bag", type=Path, default=None, help="record a rosbag2/MCAP bag here")
     p.add_argument("--telemetry-period", type=int, default=10,

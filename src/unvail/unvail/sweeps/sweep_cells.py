@@ -118,13 +118,15 @@ class PolicySpec:
 
 #: Policies that need a person at a terminal: never in a sweep.
 _INTERACTIVE = ("human",)
+_TRAINED = ("bc", "rl")   # the policies that read a checkpoint folder
 
 
 def parse_policies(text: str | Sequence[str]) -> list[PolicySpec]:
     """``expert,max_queue,bc:runs/bc,dag=bc:runs/dag`` -> specs, in order.
 
-    ``NAME`` or ``NAME:MODEL`` (``bc:DIR``), optionally prefixed with ``LABEL=``; the default
-    label of ``bc:DIR`` is the folder's name (``bc``, ``dag``; made unique with ``_2``...)."""
+    ``NAME`` or ``NAME:MODEL`` (``bc:DIR``, ``rl:DIR``), optionally prefixed with ``LABEL=``;
+    the default label of ``bc:DIR`` is the folder's name (``bc``, ``dag``; made unique with
+    ``_2``...)."""
     from unvail_policy import POLICY_NAMES
 
     items = text.split(",") if isinstance(text, str) else list(text)
@@ -141,15 +143,18 @@ def parse_policies(text: str | Sequence[str]) -> list[PolicySpec]:
         choices = [n for n in POLICY_NAMES if n not in _INTERACTIVE]
         if name not in choices:
             raise SweepError(f"--policies: {name!r} is not a policy a sweep can run; choose "
-                             f"among {', '.join(choices)} (bc as bc:CHECKPOINT_DIR)")
-        if name == "bc" and not model:
+                             f"among {', '.join(choices)} (bc as bc:CHECKPOINT_DIR, rl as "
+                             "rl:CHECKPOINT_DIR)")
+        if name in _TRAINED and not model:
             raise SweepError(f"--policies: {raw.strip()!r} needs a checkpoint folder, as "
-                             "bc:runs/bc")
-        if model and name != "bc":
-            raise SweepError(f"--policies: {raw.strip()!r}: only bc takes a model folder")
+                             f"{name}:runs/{name}")
+        if model and name not in _TRAINED:
+            raise SweepError(f"--policies: {raw.strip()!r}: only bc and rl take a model "
+                             "folder")
         if model and not (Path(model) / "config.json").exists():
             raise SweepError(f"--policies: {model} holds no checkpoint (config.json); train "
-                             "one with 'unvail train --out DIR'")
+                             f"one with 'unvail {'train-rl' if name == 'rl' else 'train'} "
+                             "--out DIR'")
         base = label or (Path(model).name if model else name)
         label, i = base, 2
         while label in taken:

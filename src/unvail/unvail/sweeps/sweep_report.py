@@ -30,6 +30,8 @@ POLICY_DESCRIPTIONS: dict[str, str] = {
               "until its queue falls below the service threshold or another queue nears "
               "overflow, then serves the longest queue",
     "bc": "a behavioural-cloning learner (a trained network that imitates the expert)",
+    "rl": "the reinforcement-learning baseline: PPO on unvail/Relay-v0 (its own reward, not "
+          "the expert's choices; `unvail train-rl`)",
     "max_queue": "longest queue first, every event (the expert without sessions)",
     "round_robin": "the UEs in turn, one packet each (switches at almost every event)",
     "max_weight": "max-weight (Tassiulas–Ephremides): the largest queue length × channel "
