@@ -7,6 +7,8 @@ import fcntl
 import socket
 from pathlib import Path
 
+import pytest
+
 from unvail.system.dds import clean_shm, domain_in_use, shm_files, shm_leftovers
 
 
@@ -46,3 +48,21 @@ def test_a_domain_with_a_bound_port_is_in_use() -> None:
             break
         # THEN that domain counts as in use
         assert domain_in_use(domain)
+
+
+def test_the_domain_id_follows_the_ros_conventions() -> None:
+    from unvail.system.dds import choose_domain_id
+    from unvail.system.errors import LaunchError
+
+    # --domain-id wins over the environment
+    assert choose_domain_id(7, {"ROS_DOMAIN_ID": "83"}) == (7, "--domain-id")
+    # a ROS_DOMAIN_ID set in the environment is used, not replaced by a free one
+    assert choose_domain_id(None, {"ROS_DOMAIN_ID": "83"})[0] == 83
+    # neither: one no process on this host uses
+    free, why = choose_domain_id(None, {})
+    assert 1 <= free <= 101 and "no process" in why
+    for bad in ("abc", "233", "-1"):
+        with pytest.raises(LaunchError, match=r"ROS_DOMAIN_ID=.* in the environment is invalid"):
+            choose_domain_id(None, {"ROS_DOMAIN_ID": bad})
+    with pytest.raises(LaunchError, match="--domain-id 300 is invalid"):
+        choose_domain_id(300, {})

@@ -26,9 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "same arguments (a recorder into BAG_1, BAG_2, ...), and a BS killed "
                         "by a signal with resume (it continues after its last completed run)")
     p.add_argument("--domain-id", type=int, default=None,
-                   help="ROS_DOMAIN_ID of the nodes (default: one no process here uses)")
+                   help="ROS_DOMAIN_ID of the nodes (default: the environment's ROS_DOMAIN_ID "
+                        "if set, else one no process here uses)")
     p.add_argument("--policy", default=None, help="the UAV's policy (default: config)")
-    p.add_argument("--model", default=None, help="checkpoint folder for --policy bc")
+    p.add_argument("--model", default=None, help="checkpoint folder for --policy bc or rl")
     p.add_argument("--telemetry-period", type=int, default=None,
                    help="poses and battery every N events, 0: off (default: config, else 10)")
     p.add_argument("--response-timeout", type=float, default=None,

@@ -11,15 +11,15 @@ from __future__ import annotations
 import contextlib
 import os
 import random
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import LaunchError
 
 __all__ = [
-    "free_domain_id", "domain_in_use", "shm_files", "shm_files_of", "shm_leftovers", "clean_shm",
-    "ShmCleanup",
+    "choose_domain_id", "free_domain_id", "domain_in_use", "shm_files", "shm_files_of",
+    "shm_leftovers", "clean_shm", "ShmCleanup",
 ]
 
 #: Fast DDS: ports of domain d are 7400 + 250 d + offset, offset < 250 (RTPS well-known ports).
@@ -44,6 +44,28 @@ def domain_in_use(domain_id: int, ports: set[int] | None = None) -> bool:
     first = _PORT_BASE + _DOMAIN_GAIN * domain_id
     bound = _bound_udp_ports() if ports is None else ports
     return any(first <= p < first + _DOMAIN_GAIN for p in bound)
+
+
+def choose_domain_id(asked: int | None, environ: Mapping[str, str]) -> tuple[int, str]:
+    """The nodes' ``ROS_DOMAIN_ID`` and where it came from, as ROS tools do: ``--domain-id``
+    first, then a ``ROS_DOMAIN_ID`` set in the environment (a user who set one means it: other
+    nodes, another host's, are on it), else one no process on this host uses."""
+    if asked is not None:
+        if not 0 <= asked <= 232:
+            raise LaunchError(f"--domain-id {asked} is invalid: allowed 0..232")
+        return asked, "--domain-id"
+    text = environ.get("ROS_DOMAIN_ID", "").strip()
+    if text:
+        try:
+            value = int(text)
+        except ValueError:
+            value = -1
+        if not 0 <= value <= 232:
+            raise LaunchError(f"ROS_DOMAIN_ID={text!r} in the environment is invalid: allowed "
+                              "0..232; fix it, unset it (a free one is chosen), or give "
+                              "--domain-id")
+        return value, "ROS_DOMAIN_ID of the environment"
+    return free_domain_id(), "a domain no process on this host uses"
 
 
 def free_domain_id(rng: random.Random | None = None) -> int:

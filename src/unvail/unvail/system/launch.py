@@ -64,7 +64,7 @@ from unvail_model.errors import UnvailError
 from unvail_model.signals import stop_signals
 
 from .colcon import cached_install, executable, find_sourced, install_env
-from .dds import clean_shm, free_domain_id, shm_files
+from .dds import choose_domain_id, clean_shm, shm_files
 from .errors import LaunchError
 from .progress import FramesFollower, frame_line
 
@@ -341,10 +341,8 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     for name, value in (("runs", options.runs), ("frames", options.frames)):
         if value is not None and value < 1:
             raise LaunchError(f"--{name} {value} is invalid: allowed >= 1")
-    if options.domain_id is not None and not 0 <= options.domain_id <= 232:
-        raise LaunchError(f"--domain-id {options.domain_id} is invalid: allowed 0..232")
+    domain_id, domain_from = choose_domain_id(options.domain_id, os.environ)
     executables, env = _executables(options, say)
-    domain_id = options.domain_id if options.domain_id is not None else free_domain_id()
     env = {**env, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
            "PYTHONUNBUFFERED": "1"}
     env.pop("ROS_STATIC_PEERS", None)
@@ -377,7 +375,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
             for n in [*others, *([recorder] if recorder else []), bs]:
                 result.pids[n.name] = n.start()
             say(f"launched {len(nodes)} node processes on ROS_DOMAIN_ID={domain_id} "
-                f"(LOCALHOST discovery): " + ", ".join(f"{k} pid {v}"
+                f"({domain_from}; LOCALHOST discovery): " + ", ".join(f"{k} pid {v}"
                                                        for k, v in result.pids.items()))
             say(f"logs in {logs}; frames in {frames_csv}")
             while True:
