@@ -40,7 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        help="no new-rates vectors: the configured rates and permutations only")
     p.add_argument("--policies", default=_DEFAULT_POLICIES, metavar="LIST",
                    help="comma-separated policies: expert, max_queue, round_robin, "
-                        "max_weight, nearest, proportional_fair, bc:CHECKPOINT_DIR, each "
+                        "max_weight, nearest, proportional_fair, bc:CHECKPOINT_DIR, "
+                        "rl:CHECKPOINT_DIR (unvail train-rl), each "
                         "optionally LABEL=...; the expert is added if missing (default "
                         f"{_DEFAULT_POLICIES})")
     p.add_argument("--seeds", type=int, default=20, metavar="N",
