@@ -42,6 +42,7 @@ ROOMS: dict[str, set[str]] = {
     "runs": {"bags", "data", "report", "system"},
     "sweeps": {"bags", "data", "report", "system", "runs"},
     "pipeline": {"bags", "data", "report", "system", "runs", "sweeps"},
+    "live": set(),
 }
 #: Third-party modules a layer must not import.
 FORBIDDEN: dict[str, tuple[str, ...]] = {"unvail_model": ("rclpy", "torch")}

@@ -60,6 +60,7 @@ PIP_ONLY = {
     "lz4": "lz4",
     "backports": "backports.zstd",
     "gymnasium": "gymnasium",
+    "foxglove": "foxglove-sdk",
 }
 # Imported module -> pip distribution, for optional extras (imported lazily, with an error
 # that names the extra): pinned in requirements-<extra>.txt and listed in pyproject's

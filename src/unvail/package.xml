@@ -33,7 +33,8 @@
   <exec_depend>unvail_policy</exec_depend>
   <exec_depend>unvail_teleop</exec_depend>
   <!-- Run dependencies without a rosdep key, installed by pip from requirements.txt:
-       rosbags, mcap, mcap-ros2-support, lz4 and backports.zstd (bag chunk decompression). -->
+       rosbags, mcap, mcap-ros2-support, lz4 and backports.zstd (bag chunk decompression),
+       foxglove-sdk (the live view, unvail.live). -->
   <!-- Optional, not a run dependency: ray, the pip extra of `unvail sweep` on the Ray backend
        (pip install ".[ray]", pinned in requirements-ray.txt). -->
 

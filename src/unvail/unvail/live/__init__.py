@@ -1,0 +1,1 @@
+"""Live views of a running graph (Foxglove's WebSocket protocol)."""

@@ -1,0 +1,115 @@
+"""A live view of a running graph for Foxglove: every topic over the Foxglove WebSocket protocol.
+
+``FoxgloveBridge`` is a node that finds the graph's topics (every ``DISCOVERY_S`` s), takes
+each topic's messages raw (the CDR bytes as published, never deserialised) and logs them on a
+``foxglove-sdk`` channel of the same name with message encoding ``cdr`` and the type's
+``ros2msg`` schema (the definition with its dependencies, as rosbag2 and MCAP files carry it),
+as ``foxglove_bridge`` does. A client (Foxglove, ``@foxglove/ws-protocol``) subscribes to any
+channel; a slow client loses messages on its own socket, the node and the graph go on.
+
+The server listens on 127.0.0.1 unless told otherwise: anyone who reaches the port can watch.
+
+This is the first step of issue 19: forwarding. Commands from Foxglove (client publishing),
+``/clock`` pacing and ``unvail launch --foxglove`` come next (``docs/viewers.md``).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from unvail_ros.graph_node import GraphNode
+
+__all__ = ["FoxgloveBridge", "DISCOVERY_S", "ros2msg_schema"]
+
+#: How often the bridge looks for topics it does not forward yet.
+DISCOVERY_S = 1.0
+#: The bridge's readers: best effort (a viewer never holds a writer back; it matches reliable
+#: and transient-local writers alike), volatile, a deep queue.
+VIEWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+
+
+def ros2msg_schema(type_name: str) -> bytes:
+    """The ``ros2msg`` schema of ``pkg/msg/Name``: its definition and its dependencies', as
+    rosbag2 writes it into MCAP files (rosbags' Jazzy type store)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    text, _ = _typestore(get_typestore, Stores.ROS2_JAZZY).generate_msgdef(type_name,
+                                                                            ros_version=2)
+    return str(text).encode()
+
+
+_STORE: list[Any] = []
+
+
+def _typestore(get: Callable[[Any], Any], store: Any) -> Any:
+    if not _STORE:
+        _STORE.append(get(store))
+    return _STORE[0]
+
+
+class FoxgloveBridge(GraphNode):
+    """Forwards every topic of the graph to a Foxglove WebSocket server (module docstring).
+    ``server`` is ``foxglove.start_server``'s, or one the caller started."""
+
+    def __init__(self, *, host: str = "127.0.0.1", port: int = 8765, server: Any = None,
+                 context: Any = None, node_name: str = "foxglove") -> None:
+        super().__init__(node_name, context=context)
+        import foxglove
+
+        self._foxglove = foxglove
+        self.server = server if server is not None else foxglove.start_server(
+            name="unvail", host=host, port=port)
+        self.channels: dict[str, Any] = {}
+        self.skipped: dict[str, str] = {}   # topic -> why it is not forwarded
+        self.forwarded = 0
+        self._lock = threading.Lock()
+        self._timer = self.create_timer(DISCOVERY_S, self.discover)
+
+    def discover(self) -> list[str]:
+        """Forward the topics not forwarded yet; returns the new ones."""
+        new = []
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.channels or topic in self.skipped:
+                continue
+            if len(types) != 1:
+                self.skipped[topic] = f"{len(types)} types on one topic: {', '.join(types)}"
+                continue
+            type_name = types[0]
+            try:
+                schema = ros2msg_schema(type_name)
+                msg_class = _msg_class(type_name)
+            except Exception as err:  # a type this Python cannot load
+                self.skipped[topic] = f"type {type_name} unknown here ({err})"
+                self.get_logger().warning(f"not forwarding {topic}: {self.skipped[topic]}")
+                continue
+            channel = self._foxglove.Channel(
+                topic, message_encoding="cdr",
+                schema=self._foxglove.Schema(name=type_name, encoding="ros2msg", data=schema))
+            self.channels[topic] = channel
+            self.create_subscription(msg_class, topic, self._forwarder(channel), VIEWER_QOS,
+                                     raw=True)
+            new.append(topic)
+        return new
+
+    def _forwarder(self, channel: Any) -> Callable[[bytes], None]:
+        log = channel.log
+
+        def forward(data: bytes) -> None:
+            log(data)
+            self.forwarded += 1
+        return forward
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+def _msg_class(type_name: str) -> Any:
+    from unvail_ros.topics import msg_class
+
+    return msg_class(type_name)

@@ -1,0 +1,162 @@
+"""The Foxglove live view (unvail.live.foxglove_bridge), read by a client written here from the
+Foxglove WebSocket protocol's published specification (not the project's server code): the
+advertised channels and schemas, and the forwarded bytes of a subscribed topic equal to what
+the graph published."""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+import threading
+import time
+from typing import Any
+
+import pytest
+
+from unvail_model import PAPER, ExpertPolicy
+
+pytestmark = pytest.mark.ros
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+MESSAGE_DATA = 0x01   # binary opcode: uint8 op, uint32 subscription id, uint64 time, payload
+
+
+class Client:
+    """A minimal Foxglove WebSocket client: text ops as JSON, binary MessageData frames."""
+
+    def __init__(self, port: int) -> None:
+        import websocket
+
+        self.ws = websocket.create_connection(f"ws://127.0.0.1:{port}", timeout=10,
+                                              subprotocols=SUBPROTOCOLS)
+        self.channels: dict[str, dict[str, Any]] = {}
+        self.data: dict[int, list[bytes]] = {}
+        self.server_info: dict[str, Any] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        import websocket
+
+        while not self._stop.is_set():
+            try:
+                opcode, frame = self.ws.recv_data()
+            except websocket.WebSocketTimeoutException:
+                continue
+            except (websocket.WebSocketConnectionClosedException, OSError):
+                return
+            if opcode == websocket.ABNF.OPCODE_TEXT:
+                msg = json.loads(frame)
+                if msg.get("op") == "serverInfo":
+                    self.server_info = msg
+                elif msg.get("op") == "advertise":
+                    for ch in msg["channels"]:
+                        self.channels[ch["topic"]] = ch
+            elif opcode == websocket.ABNF.OPCODE_BINARY and frame[0] == MESSAGE_DATA:
+                sub, _t = struct.unpack_from("<IQ", frame, 1)
+                self.data.setdefault(sub, []).append(bytes(frame[13:]))
+
+    def subscribe(self, sub_id: int, topic: str) -> None:
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": sub_id, "channelId": self.channels[topic]["id"]}]}))
+
+    def close(self) -> None:
+        self._stop.set()
+        self.ws.close()
+        self._thread.join(timeout=10)
+
+
+def _wait(what: str, done: Any, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.01)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
+        ros_domain_id: int) -> None:
+    import foxglove
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import Float64MultiArray
+
+    from unvail.live.foxglove_bridge import FoxgloveBridge
+    from unvail.runs.runner import _parameters
+    from unvail_bs.bs_node import BsNode
+    from unvail_ros.node_main import spin_until_done
+    from unvail_ros.qos import PROTOCOL_QOS
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+
+    cfg = PAPER.replace(events_per_frame=150, frames=1, runs=1, seed=9)
+    subscribed = threading.Event()
+
+    class Listener(foxglove.ServerListener):   # type: ignore[misc]
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            subscribed.set()
+
+    port = _free_port()
+    server = foxglove.start_server(name="test", host="127.0.0.1", port=port,
+                                   server_listener=Listener())
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    client = None
+    try:
+        bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
+        uav = UavNode(context=context, policy=ExpertPolicy(),
+                      parameter_overrides=_parameters(cfg))
+        ues = [UeNode(node_name=f"ue_{i}", context=context,
+                      parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
+        bs.drive_clocks([uav, *ues])
+        bridge = FoxgloveBridge(server=server, context=context)
+        # what the graph publishes on /x2/scheduling, taken raw by a plain subscriber
+        reference: list[bytes] = []
+        probe = rclpy.create_node("probe", context=context)
+        probe.create_subscription(Float64MultiArray, "/x2/scheduling", reference.append,
+                                  PROTOCOL_QOS, raw=True)
+        nodes = [bs, uav, *ues, bridge, probe]
+        # WHEN the bridge has found the graph's topics and a client subscribes to two
+        _wait("the graph's topics", lambda: {"/x2/scheduling", "/uav/relay", "/clock"}
+              <= set(bridge.discover()) | set(bridge.channels))
+        client = Client(port)
+        _wait("the advertisements", lambda: {"/x2/scheduling", "/clock", "/uav/relay"}
+              <= set(client.channels))
+        # THEN every forwarded channel is advertised as CDR with its ros2msg schema
+        x2 = client.channels["/x2/scheduling"]
+        assert x2["encoding"] == "cdr" and x2["schemaEncoding"] == "ros2msg"
+        assert x2["schemaName"] == "std_msgs/msg/Float64MultiArray"
+        assert "float64[] data" in x2["schema"]
+        assert "MSG: std_msgs/MultiArrayLayout" in x2["schema"]
+        assert set(client.channels) == set(bridge.channels)
+        client.subscribe(1, "/x2/scheduling")
+        assert subscribed.wait(10), "the server never saw the subscription"
+        executor = EventsExecutor(context=context)
+        for n in nodes:
+            executor.add_node(n)
+        spin_until_done(executor, bs.done)
+        _wait("every X2 record at the client", lambda: len(client.data.get(1, []))
+              >= cfg.events_per_frame)
+        while len(reference) < cfg.events_per_frame:
+            executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+        # AND the client got every X2 record of the run, byte for byte as published (CDR,
+        # never re-serialised)
+        assert len(reference) == cfg.events_per_frame
+        assert client.data[1] == reference
+        for n in nodes:
+            n.destroy_node()
+    finally:
+        if client is not None:
+            client.close()
+        server.stop()
+        rclpy.try_shutdown(context=context)
