@@ -25,17 +25,34 @@ MESSAGE_DATA = 0x01   # binary opcode: uint8 op, uint32 subscription id, uint64 
 class Client:
     """A minimal Foxglove WebSocket client: text ops as JSON, binary MessageData frames."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, read: bool = True) -> None:
         import websocket
 
+        # a client that stops reading also asks for a small receive buffer (set before the
+        # connection, so the kernel's autotuning cannot grow it)
+        options = () if read else ((socket.SOL_SOCKET, socket.SO_RCVBUF, 4096),)
         self.ws = websocket.create_connection(f"ws://127.0.0.1:{port}", timeout=10,
-                                              subprotocols=SUBPROTOCOLS)
+                                              subprotocols=SUBPROTOCOLS, sockopt=options)
         self.channels: dict[str, dict[str, Any]] = {}
         self.data: dict[int, list[bytes]] = {}
         self.server_info: dict[str, Any] | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
+        if read:
+            self._thread.start()
+        else:   # a client that never reads: take the advertisements, then stop reading
+            self._read_until(lambda: bool(self.channels))
+
+    def _read_until(self, done: Any) -> None:
+        deadline = time.monotonic() + 30
+        while not done():
+            assert time.monotonic() < deadline, "no advertisement"
+            opcode, frame = self.ws.recv_data()
+            if opcode == 1:
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    for ch in msg["channels"]:
+                        self.channels[ch["topic"]] = ch
 
     def _read(self) -> None:
         import websocket
@@ -65,7 +82,8 @@ class Client:
     def close(self) -> None:
         self._stop.set()
         self.ws.close()
-        self._thread.join(timeout=10)
+        if self._thread.is_alive():
+            self._thread.join(timeout=10)
 
 
 def _wait(what: str, done: Any, timeout: float = 30.0) -> None:
@@ -73,6 +91,13 @@ def _wait(what: str, done: Any, timeout: float = 30.0) -> None:
     while not done():
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         time.sleep(0.01)
+
+
+def _max_send_buffer() -> int:
+    """The most a TCP socket's send buffer grows to here (net.ipv4.tcp_wmem's maximum)."""
+    from pathlib import Path
+
+    return int(Path("/proc/sys/net/ipv4/tcp_wmem").read_text().split()[2])
 
 
 def _free_port() -> int:
@@ -158,5 +183,68 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
     finally:
         if client is not None:
             client.close()
+        server.stop()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: int) -> None:
+    import foxglove
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from unvail.live.foxglove_bridge import FoxgloveBridge
+    from unvail.runs.runner import _parameters
+    from unvail_bs.bs_node import BsNode
+    from unvail_ros.node_main import spin_until_done
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+
+    # GIVEN a run whose messages are many times what the sockets between the server and a
+    # client can hold (6 000 events: about 15 MB; the server's send buffer is at most
+    # net.ipv4.tcp_wmem's maximum, 4 MB here, the client's receive buffer 4 KB)
+    cfg = PAPER.replace(events_per_frame=1000, frames=6, runs=1, seed=2)
+    port = _free_port()
+    server = foxglove.start_server(name="test", host="127.0.0.1", port=port)
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    stuck = None
+    try:
+        bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
+        uav = UavNode(context=context, policy=ExpertPolicy(),
+                      parameter_overrides=_parameters(cfg))
+        ues = [UeNode(node_name=f"ue_{i}", context=context,
+                      parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
+        bs.drive_clocks([uav, *ues])
+        bridge = FoxgloveBridge(server=server, context=context)
+        _wait("the graph's topics", lambda: "/x2/scheduling" in set(bridge.discover())
+              | set(bridge.channels))
+        # WHEN a client subscribes to every channel and then never reads again
+        stuck = Client(port, read=False)
+        for i, topic in enumerate(sorted(stuck.channels)):
+            stuck.subscribe(100 + i, topic)
+        executor = EventsExecutor(context=context)
+        for n in [bs, uav, *ues, bridge]:
+            executor.add_node(n)
+        start = time.monotonic()
+        done = threading.Thread(target=spin_until_done, args=(executor, bs.done), daemon=True)
+        done.start()
+        done.join(timeout=120)
+        # THEN the run completes (the bridge forwarded everything; the stuck socket lost it)
+        assert not done.is_alive(), "the lockstep stalled behind a client that stopped reading"
+        assert bs.exit_code == 0 and bridge.forwarded > cfg.frames * cfg.events_per_frame
+        assert bridge.forwarded_bytes > 2 * _max_send_buffer()
+        # AND a new client still connects and is served
+        fresh = Client(port)
+        _wait("advertisements for a new client", lambda: "/x2/scheduling" in fresh.channels)
+        fresh.close()
+        assert time.monotonic() - start < 120
+        executor.shutdown()
+        for n in [bs, uav, *ues, bridge]:
+            n.destroy_node()
+    finally:
+        if stuck is not None:
+            stuck.close()
         server.stop()
         rclpy.try_shutdown(context=context)

@@ -67,7 +67,8 @@ class FoxgloveBridge(GraphNode):
             name="unvail", host=host, port=port)
         self.channels: dict[str, Any] = {}
         self.skipped: dict[str, str] = {}   # topic -> why it is not forwarded
-        self.forwarded = 0
+        self.forwarded = 0          # messages
+        self.forwarded_bytes = 0
         self._lock = threading.Lock()
         self._timer = self.create_timer(DISCOVERY_S, self.discover)
 
@@ -103,6 +104,7 @@ class FoxgloveBridge(GraphNode):
         def forward(data: bytes) -> None:
             log(data)
             self.forwarded += 1
+            self.forwarded_bytes += len(data)
         return forward
 
     def close(self) -> None:
