@@ -248,3 +248,45 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
             stuck.close()
         server.stop()
         rclpy.try_shutdown(context=context)
+
+
+def test_ros2_run_foxglove_node_serves_and_stops_on_ctrl_c(ros_domain_id: int) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    port = _free_port()
+    cmd = [sys.executable, "-c", "from unvail.live.foxglove_bridge import main; main()",
+           "--ros-args", "-p", f"port:={port}"]
+    env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain_id)}
+    node = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    client = None
+    try:
+        # WHEN it runs alone, THEN a client connects and sees its own topics advertised
+        def connected() -> bool:
+            nonlocal client
+            try:
+                client = Client(port)
+                return True
+            except OSError:
+                assert node.poll() is None, node.communicate()[0]
+                return False
+        _wait("the server", connected)
+        assert client is not None
+        _wait("an advertisement", lambda: "/rosout" in client.channels)  # type: ignore[union-attr]
+        assert client.channels["/rosout"]["schemaName"] == "rcl_interfaces/msg/Log"
+        # AND Ctrl-C stops it
+        node.send_signal(signal.SIGINT)
+        assert node.wait(timeout=30) == 130
+    finally:
+        if client is not None:
+            client.close()
+        if node.poll() is None:
+            node.kill()
+            node.wait()
+    # a bad port is refused naming the parameter
+    bad = subprocess.run([*cmd[:-1], "port:=70000"], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "parameter 'port' = 70000 is invalid" in bad.stderr

@@ -37,6 +37,7 @@ EXECUTABLES = (
     ("unvail_uav", "uav_node", "unvail_uav.uav_node:main"),
     ("unvail_teleop", "teleop_node", "unvail_teleop.teleop_node:main"),
     ("unvail", "recorder_node", "unvail.bags.recorder_node:main"),
+    ("unvail", "foxglove_node", "unvail.live.foxglove_bridge:main"),
     ("unvail", "unvail", "unvail.cli:main"),
 )
 

@@ -37,6 +37,7 @@ setup(
     license=MANIFEST.findtext("license"),
     entry_points={"console_scripts": [
         "recorder_node = unvail.bags.recorder_node:main",
+        "foxglove_node = unvail.live.foxglove_bridge:main",
         "unvail = unvail.cli:main",
     ]},
 )

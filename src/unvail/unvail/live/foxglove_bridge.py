@@ -9,8 +9,13 @@ channel; a slow client loses messages on its own socket, the node and the graph 
 
 The server listens on 127.0.0.1 unless told otherwise: anyone who reaches the port can watch.
 
+Run it beside any graph (same ``ROS_DOMAIN_ID``), then open ``ws://127.0.0.1:8765`` in
+Foxglove:
+
+    ros2 run unvail foxglove_node --ros-args -p port:=8765 -p host:=127.0.0.1
+
 This is the first step of issue 19: forwarding. Commands from Foxglove (client publishing),
-``/clock`` pacing and ``unvail launch --foxglove`` come next (``docs/viewers.md``).
+pacing for a person and ``unvail launch --foxglove`` come next (``docs/viewers.md``).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from unvail_ros.graph_node import GraphNode
 
-__all__ = ["FoxgloveBridge", "DISCOVERY_S", "ros2msg_schema"]
+__all__ = ["FoxgloveBridge", "DISCOVERY_S", "ros2msg_schema", "main"]
 
 #: How often the bridge looks for topics it does not forward yet.
 DISCOVERY_S = 1.0
@@ -57,14 +62,27 @@ class FoxgloveBridge(GraphNode):
     """Forwards every topic of the graph to a Foxglove WebSocket server (module docstring).
     ``server`` is ``foxglove.start_server``'s, or one the caller started."""
 
-    def __init__(self, *, host: str = "127.0.0.1", port: int = 8765, server: Any = None,
-                 context: Any = None, node_name: str = "foxglove") -> None:
-        super().__init__(node_name, context=context)
+    def __init__(self, *, host: str | None = None, port: int | None = None, server: Any = None,
+                 context: Any = None, node_name: str = "foxglove", **kwargs: Any) -> None:
+        super().__init__(node_name, context=context, **kwargs)
         import foxglove
 
+        from unvail_model.errors import ConfigError
+
+        # parameters (``-p port:=...``), unless given here
+        self.declare_parameter("host", "127.0.0.1")
+        self.declare_parameter("port", 8765)
+        host = host if host is not None else str(self.get_parameter("host").value)
+        port = port if port is not None else int(self.get_parameter("port").value)
+        if not 0 <= port <= 65535:
+            raise ConfigError(f"parameter 'port' = {port} is invalid: allowed 0..65535")
         self._foxglove = foxglove
-        self.server = server if server is not None else foxglove.start_server(
-            name="unvail", host=host, port=port)
+        try:
+            self.server = server if server is not None else foxglove.start_server(
+                name="unvail", host=host, port=port)
+        except Exception as err:   # the port taken, an address not here
+            raise ConfigError(f"cannot serve Foxglove on {host}:{port} ({err}); give another "
+                              "port with -p port:=N") from err
         self.channels: dict[str, Any] = {}
         self.skipped: dict[str, str] = {}   # topic -> why it is not forwarded
         self.forwarded = 0          # messages
@@ -115,3 +133,10 @@ def _msg_class(type_name: str) -> Any:
     from unvail_ros.topics import msg_class
 
     return msg_class(type_name)
+
+
+def main(args: list[str] | None = None) -> None:
+    """``ros2 run unvail foxglove_node``: the bridge until Ctrl-C or SIGTERM."""
+    from unvail_ros.node_main import run_node
+
+    raise SystemExit(run_node(FoxgloveBridge, args))
