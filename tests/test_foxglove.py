@@ -290,3 +290,49 @@ def test_ros2_run_foxglove_node_serves_and_stops_on_ctrl_c(ros_domain_id: int) -
     bad = subprocess.run([*cmd[:-1], "port:=70000"], env=env, capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 2 and "parameter 'port' = 70000 is invalid" in bad.stderr
+
+
+def test_unvail_launch_foxglove_serves_the_separate_process_graph(
+        colcon_install: Any, ros_domain_id: int, tiny_config: Any, tmp_path: Any) -> None:
+    import signal
+
+    from test_launch import Launcher, _gone
+
+    # GIVEN `unvail launch --foxglove PORT` of a run far longer than the test (interrupted)
+    port = _free_port()
+    launcher = Launcher(["--config", str(tiny_config), "--runs", "1", "--frames", "5000",
+                         "--out", str(tmp_path / "out"), "--foxglove", str(port)],
+                        colcon_install, ros_domain_id)
+    client = None
+    try:
+        pids = launcher.pids()
+        assert "foxglove" in pids
+        launcher.wait_for(rf"Foxglove: open ws://127\.0\.0\.1:{port}")
+        launcher.wait_for(r"run 0 frame \d+")   # the graph runs
+
+        # WHEN a client connects and subscribes to the X2 records
+        def connected() -> bool:
+            nonlocal client
+            try:
+                client = Client(port)
+                return True
+            except OSError:
+                return False
+        _wait("the bridge's server", connected, timeout=60)
+        assert client is not None
+        _wait("/x2/scheduling advertised", lambda: "/x2/scheduling" in client.channels,  # type: ignore[union-attr]
+              timeout=60)
+        client.subscribe(1, "/x2/scheduling")
+        # THEN X2 records of the running graph arrive as CDR (Float64MultiArray: the
+        # encapsulation header, then the layout and the record's floats)
+        _wait("X2 records", lambda: len(client.data.get(1, [])) >= 10, timeout=60)  # type: ignore[union-attr]
+        record = client.data[1][0]
+        assert record[:4] in (b"\x00\x01\x00\x00", b"\x00\x00\x00\x00") and len(record) > 40
+        # AND Ctrl-C ends the launch and every node, the bridge too
+        launcher.proc.send_signal(signal.SIGINT)
+        launcher.finish(timeout=120)
+        assert all(_gone(pid) for pid in pids.values())
+    finally:
+        if client is not None:
+            client.close()
+        launcher.stop_everything()

@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="restart a UE, UAV or recorder process that dies, at once, with the "
                         "same arguments (a recorder into BAG_1, BAG_2, ...), and a BS killed "
                         "by a signal with resume (it continues after its last completed run)")
+    p.add_argument("--foxglove", type=int, default=None, nargs="?", const=8765, metavar="PORT",
+                   help="serve every topic to Foxglove on ws://127.0.0.1:PORT (default 8765): "
+                        "the foxglove_node, docs/viewers.md")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the nodes (default: the environment's ROS_DOMAIN_ID "
                         "if set, else one no process here uses)")
@@ -63,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     options = LaunchOptions(
         config=args.config or default_config(), out=args.out, runs=args.runs,
         frames=args.frames, seed=args.seed, bag=args.bag, respawn=args.respawn,
+        foxglove=args.foxglove,
         domain_id=args.domain_id, telemetry_period=args.telemetry_period, policy=args.policy,
         model=args.model, bs_parameters=bs, install_base=args.install_base, grace=args.grace,
         progress=not args.quiet)

@@ -56,6 +56,7 @@ EXECUTABLES = {
     "uav_node": "unvail_uav",
     "bs_node": "unvail_bs",
     "recorder_node": "unvail",
+    "foxglove_node": "unvail",
 }
 
 #: ``src/`` of the checkout this module belongs to (absent in a colcon install of it).

@@ -112,6 +112,8 @@ class LaunchOptions:
     install_base: Path | None = None
     grace: float = GRACE_S
     progress: bool = True
+    #: serve the graph to Foxglove on this port (``unvail.live.foxglove_bridge``); None: no
+    foxglove: int | None = None
 
 
 @dataclass
@@ -174,6 +176,9 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
         commands["recorder"] = [str(executables["recorder_node"]), *common,
                                 "-r", "__node:=recorder", "-p", f"recording:={options.bag}",
                                 "-p", f"{BAG_PATH}:={options.bag}"]
+    if options.foxglove is not None:   # a viewer: no scenario parameters
+        commands["foxglove"] = [str(executables["foxglove_node"]), "--ros-args",
+                                "-r", "__node:=foxglove", "-p", f"port:={options.foxglove}"]
     return commands
 
 
@@ -309,14 +314,13 @@ def _executables(options: LaunchOptions, log: Callable[[str], None]) -> tuple[
     """The node executables and the environment they run in (see module docstring)."""
     from .colcon import EXECUTABLES, SOURCE_ROOT
 
+    names = [n for n in EXECUTABLES if n != "foxglove_node" or options.foxglove is not None]
     if options.install_base is not None:
         install = options.install_base
-        return ({name: executable(install, name) for name in EXECUTABLES},
-                install_env(install))
+        return {name: executable(install, name) for name in names}, install_env(install)
     if (SOURCE_ROOT / "unvail_bs" / "package.xml").is_file():
         install = cached_install(SOURCE_ROOT)
-        return ({name: executable(install, name) for name in EXECUTABLES},
-                install_env(install))
+        return {name: executable(install, name) for name in names}, install_env(install)
     sourced = find_sourced()
     if sourced is None:
         raise LaunchError("no colcon install of the nodes found: build one with `colcon build "
@@ -378,6 +382,8 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                 f"({domain_from}; LOCALHOST discovery): " + ", ".join(f"{k} pid {v}"
                                                        for k, v in result.pids.items()))
             say(f"logs in {logs}; frames in {frames_csv}")
+            if options.foxglove is not None:
+                say(f"Foxglove: open ws://127.0.0.1:{options.foxglove} (docs/viewers.md)")
             while True:
                 if bs.poll() is not None and not _respawn_bs(bs, options, result, say):
                     break
