@@ -108,7 +108,6 @@ def _free_port() -> int:
 
 def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
         ros_domain_id: int) -> None:
-    import foxglove
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -124,15 +123,7 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
     from unvail_ue.ue_node import UeNode
 
     cfg = PAPER.replace(events_per_frame=150, frames=1, runs=1, seed=9)
-    subscribed = threading.Event()
-
-    class Listener(foxglove.ServerListener):   # type: ignore[misc]
-        def on_subscribe(self, client: Any, channel: Any) -> None:
-            subscribed.set()
-
     port = _free_port()
-    server = foxglove.start_server(name="test", host="127.0.0.1", port=port,
-                                   server_listener=Listener())
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     client = None
@@ -143,7 +134,7 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
         ues = [UeNode(node_name=f"ue_{i}", context=context,
                       parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
         bs.drive_clocks([uav, *ues])
-        bridge = FoxgloveBridge(server=server, context=context)
+        bridge = FoxgloveBridge(port=port, context=context)
         # what the graph publishes on /x2/scheduling, taken raw by a plain subscriber
         reference: list[bytes] = []
         probe = rclpy.create_node("probe", context=context)
@@ -163,8 +154,12 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
         assert "float64[] data" in x2["schema"]
         assert "MSG: std_msgs/MultiArrayLayout" in x2["schema"]
         assert set(client.channels) == set(bridge.channels)
+        # the bridge reads no topic before a client subscribes to it
+        assert bridge.readers == {}
         client.subscribe(1, "/x2/scheduling")
-        assert subscribed.wait(10), "the server never saw the subscription"
+        _wait("the bridge to read /x2/scheduling",
+              lambda: bridge.apply() or set(bridge.readers) == {"/x2/scheduling"})
+        _wait("its reader matched", lambda: bs.x2_pub.get_subscription_count() >= 3)
         executor = EventsExecutor(context=context)
         for n in nodes:
             executor.add_node(n)
@@ -178,17 +173,19 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
         # never re-serialised)
         assert len(reference) == cfg.events_per_frame
         assert client.data[1] == reference
+        # AND once the client unsubscribes, the bridge stops reading the topic
+        client.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [1]}))
+        _wait("the reader destroyed", lambda: bridge.apply() or bridge.readers == {})
         for n in nodes:
             n.destroy_node()
+        bridge.close()
     finally:
         if client is not None:
             client.close()
-        server.stop()
         rclpy.try_shutdown(context=context)
 
 
 def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: int) -> None:
-    import foxglove
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -206,10 +203,10 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
     # net.ipv4.tcp_wmem's maximum, 4 MB here, the client's receive buffer 4 KB)
     cfg = PAPER.replace(events_per_frame=1000, frames=6, runs=1, seed=2)
     port = _free_port()
-    server = foxglove.start_server(name="test", host="127.0.0.1", port=port)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     stuck = None
+    bridge = None
     try:
         bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
         uav = UavNode(context=context, policy=ExpertPolicy(),
@@ -217,13 +214,15 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
         ues = [UeNode(node_name=f"ue_{i}", context=context,
                       parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
         bs.drive_clocks([uav, *ues])
-        bridge = FoxgloveBridge(server=server, context=context)
+        bridge = FoxgloveBridge(port=port, context=context)
         _wait("the graph's topics", lambda: "/x2/scheduling" in set(bridge.discover())
               | set(bridge.channels))
         # WHEN a client subscribes to every channel and then never reads again
         stuck = Client(port, read=False)
         for i, topic in enumerate(sorted(stuck.channels)):
             stuck.subscribe(100 + i, topic)
+        _wait("the bridge to read every topic",
+              lambda: bridge.apply() or set(bridge.readers) == set(stuck.channels))  # type: ignore[union-attr]
         executor = EventsExecutor(context=context)
         for n in [bs, uav, *ues, bridge]:
             executor.add_node(n)
@@ -246,7 +245,8 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
     finally:
         if stuck is not None:
             stuck.close()
-        server.stop()
+        if bridge is not None:
+            bridge.close()
         rclpy.try_shutdown(context=context)
 
 

@@ -7,6 +7,11 @@ each topic's messages raw (the CDR bytes as published, never deserialised) and l
 as ``foxglove_bridge`` does. A client (Foxglove, ``@foxglove/ws-protocol``) subscribes to any
 channel; a slow client loses messages on its own socket, the node and the graph go on.
 
+Every topic is advertised, but the bridge reads a topic only while some client subscribes to
+its channel: a graph nobody watches pays no delivery to the bridge. The server's callbacks
+(its own threads) only queue the changes; the node's timer (every ``APPLY_S``) creates and
+destroys the ROS subscriptions, in the executor's thread.
+
 The server listens on 127.0.0.1 unless told otherwise: anyone who reaches the port can watch.
 
 Run it beside any graph (same ``ROS_DOMAIN_ID``), then open ``ws://127.0.0.1:8765`` in
@@ -32,6 +37,8 @@ __all__ = ["FoxgloveBridge", "DISCOVERY_S", "ros2msg_schema", "main"]
 
 #: How often the bridge looks for topics it does not forward yet.
 DISCOVERY_S = 1.0
+#: How often it applies the clients' subscribes and unsubscribes.
+APPLY_S = 0.05
 #: The bridge's readers: best effort (a viewer never holds a writer back; it matches reliable
 #: and transient-local writers alike), volatile, a deep queue.
 VIEWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -77,21 +84,51 @@ class FoxgloveBridge(GraphNode):
         if not 0 <= port <= 65535:
             raise ConfigError(f"parameter 'port' = {port} is invalid: allowed 0..65535")
         self._foxglove = foxglove
+        self._changes: list[tuple[str, int]] = []   # (topic, +1 subscribe / -1 unsubscribe)
+        self._lock = threading.Lock()
+        bridge = self
+
+        class _Listener(foxglove.ServerListener):  # type: ignore[misc,name-defined]
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                with bridge._lock:
+                    bridge._changes.append((channel.topic, 1))
+
+            def on_unsubscribe(self, client: Any, channel: Any) -> None:
+                with bridge._lock:
+                    bridge._changes.append((channel.topic, -1))
+
         try:
             self.server = server if server is not None else foxglove.start_server(
-                name="unvail", host=host, port=port)
+                name="unvail", host=host, port=port, server_listener=_Listener())
         except Exception as err:   # the port taken, an address not here
             raise ConfigError(f"cannot serve Foxglove on {host}:{port} ({err}); give another "
                               "port with -p port:=N") from err
         self.channels: dict[str, Any] = {}
+        self.readers: dict[str, Any] = {}   # topic -> the ROS subscription, while watched
+        self._watchers: dict[str, int] = {}
+        self._types: dict[str, Any] = {}
         self.skipped: dict[str, str] = {}   # topic -> why it is not forwarded
         self.forwarded = 0          # messages
         self.forwarded_bytes = 0
-        self._lock = threading.Lock()
         self._timer = self.create_timer(DISCOVERY_S, self.discover)
+        self._apply_timer = self.create_timer(APPLY_S, self.apply)
+
+    def apply(self) -> None:
+        """Create the subscriptions of topics a client now watches, destroy those of topics
+        nobody watches any more."""
+        with self._lock:
+            changes, self._changes = self._changes, []
+        for topic, step in changes:
+            n = self._watchers[topic] = max(0, self._watchers.get(topic, 0) + step)
+            if n and topic not in self.readers and topic in self.channels:
+                self.readers[topic] = self.create_subscription(
+                    self._types[topic], topic, self._forwarder(self.channels[topic]),
+                    VIEWER_QOS, raw=True)
+            elif not n and topic in self.readers:
+                self.destroy_subscription(self.readers.pop(topic))
 
     def discover(self) -> list[str]:
-        """Forward the topics not forwarded yet; returns the new ones."""
+        """Advertise the topics not advertised yet; returns the new ones."""
         new = []
         for topic, types in self.get_topic_names_and_types():
             if topic in self.channels or topic in self.skipped:
@@ -111,8 +148,7 @@ class FoxgloveBridge(GraphNode):
                 topic, message_encoding="cdr",
                 schema=self._foxglove.Schema(name=type_name, encoding="ros2msg", data=schema))
             self.channels[topic] = channel
-            self.create_subscription(msg_class, topic, self._forwarder(channel), VIEWER_QOS,
-                                     raw=True)
+            self._types[topic] = msg_class
             new.append(topic)
         return new
 
