@@ -1,0 +1,127 @@
+"""What the Foxglove live view costs the in-process graph, three ways side by side, one run.
+
+    python benchmarks/foxglove.py [--frames 4] [--repeat 5]
+
+Each measurement is a child process that runs the paper scenario's graph in one process
+(``--frames`` frames, the expert), and reports the events/s of its running time:
+
+- ``none``: no bridge;
+- ``idle``: the bridge serving, nobody connected (every topic advertised, none read);
+- ``watched``: the bridge with one client subscribed to every channel, reading all of it.
+
+The three alternate, ``--repeat`` times each; the table gives each one's median, range and
+ratio to ``none``. Target (issue 19): ``idle`` costs under 3 %. Always exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+CHILD = r"""
+import json, socket, sys, threading, time
+kind, frames = sys.argv[1], int(sys.argv[2])
+import rclpy
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
+from unvail_model import PAPER, ExpertPolicy
+from unvail.runs.runner import _parameters
+from unvail_bs.bs_node import BsNode
+from unvail_ros.node_main import spin_until_done
+from unvail_uav.uav_node import UavNode
+from unvail_ue.ue_node import UeNode
+cfg = PAPER.replace(frames=frames, runs=1)
+context = Context()
+rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
+uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
+ues = [UeNode(node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
+       for i in range(cfg.ue_count)]
+bs.drive_clocks([uav, *ues])
+nodes = [bs, uav, *ues]
+if kind != "none":
+    from unvail.live.foxglove_bridge import FoxgloveBridge
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]
+    bridge = FoxgloveBridge(port=port, context=context)
+    bridge.discover()
+    nodes.append(bridge)
+    if kind == "watched":
+        import websocket
+        ws = websocket.create_connection(f"ws://127.0.0.1:{port}", timeout=10,
+                                         subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])
+        channels = {}
+        while len(channels) < len(bridge.channels):
+            op, frame = ws.recv_data()
+            if op == 1:
+                m = json.loads(frame)
+                if m.get("op") == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in m["channels"]})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": c} for i, c in enumerate(channels.values())]}))
+        def drain():
+            while True:
+                try:
+                    ws.recv_data()
+                except Exception:
+                    return
+        threading.Thread(target=drain, daemon=True).start()
+        deadline = time.monotonic() + 30
+        while set(bridge.readers) != set(channels) and time.monotonic() < deadline:
+            bridge.apply(); time.sleep(0.01)
+executor = EventsExecutor(context=context)
+for n in nodes:
+    executor.add_node(n)
+spin_until_done(executor, bs.done)
+print(json.dumps({"started": bs.started_at, "finished": bs.finished_at,
+                  "events": cfg.frames * cfg.events_per_frame}))
+"""
+
+
+def _measure(kind: str, frames: int, domain: int) -> float:
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}
+    done = subprocess.run([sys.executable, "-c", CHILD, kind, str(frames)], env=env,
+                          capture_output=True, text=True, timeout=900, check=False)
+    lines = [ln for ln in done.stdout.splitlines() if ln.startswith("{")]
+    if done.returncode != 0 or not lines:
+        raise SystemExit(f"foxglove.py: {kind} failed (exit {done.returncode}):\n"
+                         f"{done.stderr[-2000:]}")
+    r = json.loads(lines[-1])
+    return float(r["events"]) / (float(r["finished"]) - float(r["started"]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=4)
+    p.add_argument("--repeat", type=int, default=5)
+    a = p.parse_args(argv)
+    if a.frames < 1 or a.repeat < 1:
+        p.error("--frames and --repeat must be >= 1")
+    from unvail.system.dds import free_domain_id
+
+    kinds = ("none", "idle", "watched")
+    got: dict[str, list[float]] = {k: [] for k in kinds}
+    for i in range(a.repeat):
+        order = kinds if i % 2 == 0 else tuple(reversed(kinds))
+        for kind in order:
+            eps = _measure(kind, a.frames, free_domain_id())
+            got[kind].append(eps)
+            print(f"repeat {i + 1}/{a.repeat} {kind:8s} {eps:8.0f} events/s", flush=True)
+    base = statistics.median(got["none"])
+    print(f"\nin-process graph, paper scenario, {a.frames} frames, {a.repeat} runs each, "
+          "interleaved")
+    print(f"{'bridge':10s} {'median':>8s} {'(min-max)':>15s} {'/ none':>7s}")
+    for kind in kinds:
+        m = statistics.median(got[kind])
+        rng = f"{min(got[kind]):.0f}-{max(got[kind]):.0f}"
+        print(f"{kind:10s} {m:8.0f} {rng:>15s} {m / base:7.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
