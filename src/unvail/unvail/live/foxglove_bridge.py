@@ -142,7 +142,8 @@ class FoxgloveBridge(GraphNode):
                 msg_class = _msg_class(type_name)
             except Exception as err:  # a type this Python cannot load
                 self.skipped[topic] = f"type {type_name} unknown here ({err})"
-                self.get_logger().warning(f"not forwarding {topic}: {self.skipped[topic]}")
+                log = self.get_logger()  # type: ignore[no-untyped-call]
+                log.warning(f"not forwarding {topic}: {self.skipped[topic]}")
                 continue
             channel = self._foxglove.Channel(
                 topic, message_encoding="cdr",
