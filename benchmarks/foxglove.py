@@ -30,19 +30,12 @@ from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 from unvail_model import PAPER, ExpertPolicy
-from unvail.runs.runner import _parameters
-from unvail_bs.bs_node import BsNode
+from unvail.runs.runner import graph_nodes
 from unvail_ros.node_main import spin_until_done
-from unvail_uav.uav_node import UavNode
-from unvail_ue.ue_node import UeNode
 cfg = PAPER.replace(frames=frames, runs=1)
 context = Context()
 rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
-uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
-ues = [UeNode(node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
-       for i in range(cfg.ue_count)]
-bs.drive_clocks([uav, *ues])
+bs, uav, ues = graph_nodes(context, cfg, ExpertPolicy())
 nodes = [bs, uav, *ues]
 if kind != "none":
     from unvail.live.foxglove_bridge import FoxgloveBridge

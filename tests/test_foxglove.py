@@ -115,12 +115,9 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
     from std_msgs.msg import Float64MultiArray
 
     from unvail.live.foxglove_bridge import FoxgloveBridge
-    from unvail.runs.runner import _parameters
-    from unvail_bs.bs_node import BsNode
+    from unvail.runs.runner import graph_nodes
     from unvail_ros.node_main import spin_until_done
     from unvail_ros.qos import PROTOCOL_QOS
-    from unvail_uav.uav_node import UavNode
-    from unvail_ue.ue_node import UeNode
 
     cfg = PAPER.replace(events_per_frame=150, frames=1, runs=1, seed=9)
     port = _free_port()
@@ -128,12 +125,7 @@ def test_a_client_gets_every_topic_advertised_and_the_published_bytes(
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     client = None
     try:
-        bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
-        uav = UavNode(context=context, policy=ExpertPolicy(),
-                      parameter_overrides=_parameters(cfg))
-        ues = [UeNode(node_name=f"ue_{i}", context=context,
-                      parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
-        bs.drive_clocks([uav, *ues])
+        bs, uav, ues = graph_nodes(context, cfg, ExpertPolicy())
         bridge = FoxgloveBridge(port=port, context=context)
         # what the graph publishes on /x2/scheduling, taken raw by a plain subscriber
         reference: list[bytes] = []
@@ -192,11 +184,8 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
     from rclpy.signals import SignalHandlerOptions
 
     from unvail.live.foxglove_bridge import FoxgloveBridge
-    from unvail.runs.runner import _parameters
-    from unvail_bs.bs_node import BsNode
+    from unvail.runs.runner import graph_nodes
     from unvail_ros.node_main import spin_until_done
-    from unvail_uav.uav_node import UavNode
-    from unvail_ue.ue_node import UeNode
 
     # GIVEN a run whose messages are many times what the sockets between the server and a
     # client can hold (6 000 events: about 15 MB; the server's send buffer is at most
@@ -208,12 +197,7 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
     stuck = None
     bridge = None
     try:
-        bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
-        uav = UavNode(context=context, policy=ExpertPolicy(),
-                      parameter_overrides=_parameters(cfg))
-        ues = [UeNode(node_name=f"ue_{i}", context=context,
-                      parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
-        bs.drive_clocks([uav, *ues])
+        bs, uav, ues = graph_nodes(context, cfg, ExpertPolicy())
         bridge = FoxgloveBridge(port=port, context=context)
         _wait("the graph's topics", lambda: "/x2/scheduling" in set(bridge.discover())
               | set(bridge.channels))

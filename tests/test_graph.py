@@ -101,23 +101,15 @@ def _clock_graph(cfg: ScenarioConfig, tool: bool) -> tuple[int, list[int]]:
     from rclpy.signals import SignalHandlerOptions
     from rosgraph_msgs.msg import Clock
 
-    from unvail.runs.runner import _parameters
-    from unvail_bs.bs_node import BsNode
+    from unvail.runs.runner import graph_nodes
     from unvail_ros.node_main import spin_until_done
-    from unvail_uav.uav_node import UavNode
-    from unvail_ue.ue_node import UeNode
 
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     received: list[int] = []
     try:
-        bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
-        uav = UavNode(context=context, policy=ExpertPolicy(),
-                      parameter_overrides=_parameters(cfg))
-        ues = [UeNode(node_name=f"ue_{i}", context=context,
-                      parameter_overrides=_parameters(cfg, ue_id=i)) for i in range(cfg.ue_count)]
+        bs, uav, ues = graph_nodes(context, cfg, ExpertPolicy())
         nodes = [bs, uav, *ues]
-        bs.drive_clocks([uav, *ues])
         if tool:
             viewer = rclpy.create_node("viewer", context=context)
             viewer.create_subscription(

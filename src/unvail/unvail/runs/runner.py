@@ -25,7 +25,7 @@ from unvail_model.signals import stop_signals
 from unvail_model.summary import summary_dict
 from unvail_model.summary import totals as summary_totals
 
-__all__ = ["EmulationResult", "run_scenario", "ENGINES", "RunnerError"]
+__all__ = ["EmulationResult", "run_scenario", "graph_nodes", "ENGINES", "RunnerError"]
 
 ENGINES = ("graph", "direct")
 
@@ -238,6 +238,29 @@ def _parameters(scenario: ScenarioConfig, **extra: Any) -> list[Any]:
     return params
 
 
+def graph_nodes(context: Any, scenario: ScenarioConfig, policy: Policy, *, first_run: int = 0,
+                extra_subscribers: int = 0, telemetry_period: int = 10
+                ) -> tuple[Any, Any, list[Any]]:
+    """The BS, the UAV (deciding with ``policy``) and the UEs of ``scenario`` as nodes of one
+    process in ``context``. The UAV and UEs (all with use_sim_time) share the BS's clock, set
+    as it publishes /clock, instead of one raw subscription each: no /clock delivery per event
+    (README, "Speed"). A recorder keeps its own subscription and records /clock."""
+    from unvail_bs.bs_node import BsNode
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+
+    common = {"telemetry_period": telemetry_period}
+    bs = BsNode(context=context, parameter_overrides=_parameters(
+        scenario, first_run=first_run, extra_subscribers=extra_subscribers, **common))
+    uav = UavNode(context=context, policy=policy,
+                  parameter_overrides=_parameters(scenario, **common))
+    ues = [UeNode(node_name=f"ue_{i}", context=context,
+                  parameter_overrides=_parameters(scenario, ue_id=i))
+           for i in range(scenario.ue_count)]
+    bs.drive_clocks([uav, *ues])
+    return bs, uav, ues
+
+
 def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | Policy,
                model_path: str | None, first_run: int,
                frame_done: Callable[[FrameMetrics], None], stop: _Stop,
@@ -248,10 +271,7 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from unvail_bs.bs_node import BsNode
     from unvail_ros.node_main import spin_until_done
-    from unvail_uav.uav_node import UavNode
-    from unvail_ue.ue_node import UeNode
 
     if isolated:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
@@ -268,19 +288,9 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
 
             recorder = BagRecorderNode(bag, scenario=scenario, context=context)
             nodes.append(recorder)
-        common = {"telemetry_period": telemetry_period}
-        bs = BsNode(context=context, parameter_overrides=_parameters(
-            scenario, first_run=first_run, extra_subscribers=extra, **common))
-        uav = UavNode(context=context, policy=pol,
-                      parameter_overrides=_parameters(scenario, **common))
-        ues = [UeNode(node_name=f"ue_{i}", context=context,
-                      parameter_overrides=_parameters(scenario, ue_id=i))
-               for i in range(scenario.ue_count)]
+        bs, uav, ues = graph_nodes(context, scenario, pol, first_run=first_run,
+                                   extra_subscribers=extra, telemetry_period=telemetry_period)
         nodes += [bs, uav, *ues]
-        # The UAV and UEs (all with use_sim_time) share the BS's clock, set as it publishes
-        # /clock, instead of one raw subscription each: no /clock delivery per event (README,
-        # "Speed"). A recorder keeps its own subscription and records /clock.
-        bs.drive_clocks([uav, *ues])
         if result.trace is not None:
             bs.trace = result.trace
         bs.on_frame = frame_done
