@@ -132,3 +132,23 @@ def test_vector_envs_step_every_copy(kind: str) -> None:
         assert truncated.all() and not terminated.any()   # both one-frame episodes ended
     finally:
         envs.close()
+
+
+def test_the_command_line_starts_without_the_rl_packages() -> None:
+    # gymnasium and stable-baselines3 hidden: every command but train-rl's run still parses
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "class Block:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] in ('gymnasium', 'stable_baselines3'):\n"
+            "            raise ImportError(name)\n"
+            "sys.meta_path.insert(0, Block())\n"
+            "from unvail.cli import build_parser\n"
+            "build_parser().parse_args(['launch', '--frames', '1', '--out', 'x'])\n"
+            "build_parser().parse_args(['train-rl', '--out', 'x'])\n"
+            "print('ok')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr

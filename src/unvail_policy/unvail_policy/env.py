@@ -40,7 +40,6 @@ of the same layout (UEs, sectors, queue limit), say other arrival rates. The epi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -53,21 +52,11 @@ from unvail_model.expert import expert_ue
 from unvail_model.metrics import FrameMetrics
 from unvail_model.orbit import movement_rule
 
+from .rl_config import REWARDS, RewardWeights
+
 __all__ = ["ENV_ID", "REWARDS", "RewardWeights", "RelayEnv", "register"]
 
 ENV_ID = "unvail/Relay-v0"
-REWARDS = ("weighted", "delivered", "drops", "energy", "edt")
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """The weights of the ``"weighted"`` reward: ``delivered * [packet relayed] - drops *
-    dropped - energy * energy - time * service time``."""
-
-    delivered: float = 1.0
-    drops: float = 1.0
-    energy: float = 0.5
-    time: float = 1.0
 
 
 class RelayEnv(gym.Env[dict[str, Any], Any]):

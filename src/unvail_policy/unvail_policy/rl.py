@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +30,9 @@ from unvail_model import ScenarioConfig
 from unvail_model.output import write_atomic
 from unvail_model.policy import Observation
 
-from .env import RelayEnv, RewardWeights
+from .env import RelayEnv
 from .errors import PolicyError
+from .rl_config import RlConfig
 from .rl_policy import RlFeatures, RlPolicy, save_rl_checkpoint
 
 __all__ = ["RlConfig", "RlResult", "FeatureObservation", "ScenarioMix", "train_ppo",
@@ -51,42 +52,6 @@ def require_sb3() -> Any:
         raise PolicyError("the PPO baseline needs stable-baselines3, the optional extra 'rl': "
                           "pip install -r requirements-rl.txt (or make rl)") from err
     return stable_baselines3
-
-
-@dataclass(frozen=True)
-class RlConfig:
-    """What ``train_ppo`` trains on and for how long."""
-
-    loads: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
-    rates: tuple[tuple[float, ...], ...] = ()   # empty: the scenario's own rates only
-    episode_frames: int = 2
-    steps: int = 2_000_000
-    cpu_minutes: float = 15.0
-    seed: int = 0
-    reward: str = "weighted"
-    weights: RewardWeights = field(default_factory=RewardWeights)
-    hidden: tuple[int, ...] = (64, 64)
-    n_envs: int = 8         # environments stepped together (one batched forward per step)
-    n_steps: int = 256      # steps per environment and rollout
-    batch_size: int = 256
-    learning_rate: float = 3e-4
-    gamma: float = 0.99
-    ent_coef: float = 0.01
-    threads: int = 1        # torch threads: small layers; more threads only spin (measured)
-
-    def __post_init__(self) -> None:
-        if not self.loads or any(not (x > 0) for x in self.loads):
-            raise PolicyError(f"loads {list(self.loads)}: give one or more loads > 0")
-        if self.episode_frames < 1 or self.steps < 1 or not self.cpu_minutes > 0:
-            raise PolicyError("episode_frames and steps must be >= 1 and cpu_minutes > 0")
-        if self.n_envs < 1 or self.n_steps < 1 or self.batch_size > self.n_envs * self.n_steps:
-            raise PolicyError(f"batch_size {self.batch_size} is larger than a rollout "
-                              f"(n_envs x n_steps = {self.n_envs * self.n_steps})")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["weights"] = asdict(self.weights)
-        return d
 
 
 @dataclass

@@ -27,8 +27,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from unvail_policy.env import REWARDS
-    from unvail_policy.rl import RlConfig
+    from unvail_policy.rl_config import REWARDS, RlConfig
 
     d = RlConfig()
     p.add_argument("--out", type=Path, required=True, help="checkpoint folder to write")
@@ -55,7 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from unvail_model.config import scenario_from_file
-    from unvail_policy.rl import RlConfig, require_sb3, train_ppo
+    from unvail_policy.rl import require_sb3, train_ppo
+    from unvail_policy.rl_config import RlConfig
 
     from ..sweeps.sweep_cells import new_rates_vectors, parse_loads
 
