@@ -7,6 +7,9 @@ Each measurement is a child process that runs the paper scenario's graph in one 
 
 - ``none``: no bridge;
 - ``idle``: the bridge serving, nobody connected (every topic advertised, none read);
+- ``panels``: one client subscribed to the channels the shipped layout's panels show
+  (``config/foxglove/unvail.json``: the 3D panel's visible topics, the plotted topics, the
+  diagnostics), reading all of it: what a person watching with that layout costs;
 - ``watched``: the bridge with one client subscribed to every channel, reading all of it.
 
 The three alternate, ``--repeat`` times each; the table gives each one's median, range and
@@ -21,10 +24,13 @@ import os
 import statistics
 import subprocess
 import sys
+from pathlib import Path
+
+LAYOUT = Path(__file__).resolve().parents[1] / "config" / "foxglove" / "unvail.json"
 
 CHILD = r"""
 import json, socket, sys, threading, time
-kind, frames = sys.argv[1], int(sys.argv[2])
+kind, frames, wanted = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
 import rclpy
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
@@ -44,7 +50,7 @@ if kind != "none":
     bridge = FoxgloveBridge(port=port, context=context)
     bridge.discover()
     nodes.append(bridge)
-    if kind == "watched":
+    if kind in ("watched", "panels"):
         import websocket
         ws = websocket.create_connection(f"ws://127.0.0.1:{port}", timeout=10,
                                          subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])
@@ -55,6 +61,8 @@ if kind != "none":
                 m = json.loads(frame)
                 if m.get("op") == "advertise":
                     channels.update({c["topic"]: c["id"] for c in m["channels"]})
+        if kind == "panels":
+            channels = {t: c for t, c in channels.items() if t in wanted}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": i, "channelId": c} for i, c in enumerate(channels.values())]}))
         def drain():
@@ -76,9 +84,25 @@ print(json.dumps({"started": bs.started_at, "finished": bs.finished_at,
 """
 
 
+def panel_topics(layout: Path = LAYOUT) -> list[str]:
+    """The topics the layout's panels show: the 3D panel's visible ones, the plotted ones
+    (``/topic.field[i]``), the diagnostics panels'."""
+    panels = json.loads(layout.read_text())["configById"]
+    topics: set[str] = set()
+    for pid, cfg in panels.items():
+        if pid.startswith("3D"):
+            topics |= {t for t, c in cfg["topics"].items() if c.get("visible")}
+        elif pid.startswith("Plot"):
+            topics |= {p["value"].split(".")[0] for p in cfg["paths"]}
+        elif pid.startswith("Diagnostic"):
+            topics.add(cfg["topicToRender"])
+    return sorted(topics)
+
+
 def _measure(kind: str, frames: int, domain: int) -> float:
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}
-    done = subprocess.run([sys.executable, "-c", CHILD, kind, str(frames)], env=env,
+    done = subprocess.run([sys.executable, "-c", CHILD, kind, str(frames),
+                           json.dumps(panel_topics())], env=env,
                           capture_output=True, text=True, timeout=900, check=False)
     lines = [ln for ln in done.stdout.splitlines() if ln.startswith("{")]
     if done.returncode != 0 or not lines:
@@ -97,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--frames and --repeat must be >= 1")
     from unvail.system.dds import free_domain_id
 
-    kinds = ("none", "idle", "watched")
+    kinds = ("none", "idle", "panels", "watched")
+    print("panels: " + ", ".join(panel_topics()))
     got: dict[str, list[float]] = {k: [] for k in kinds}
     for i in range(a.repeat):
         order = kinds if i % 2 == 0 else tuple(reversed(kinds))

@@ -39,9 +39,9 @@ ROOMS: dict[str, set[str]] = {
     "data": {"bags"},
     "report": set(),
     "system": {"bags", "data", "report"},
-    "runs": {"bags", "data", "report", "system"},
-    "sweeps": {"bags", "data", "report", "system", "runs"},
-    "pipeline": {"bags", "data", "report", "system", "runs", "sweeps"},
+    "runs": {"bags", "data", "report", "system", "live"},
+    "sweeps": {"bags", "data", "report", "system", "runs", "live"},
+    "pipeline": {"bags", "data", "report", "system", "runs", "sweeps", "live"},
     "live": set(),
 }
 #: Third-party modules a layer must not import.

@@ -295,6 +295,36 @@ def test_scripted_demonstration_round_trip(ros_domain_id: int, tiny_config: Path
 
 
 @pytest.mark.ros
+def test_a_demonstration_served_to_foxglove_records_the_same_bag(
+        ros_domain_id: int, tiny_config: Path, tmp_path: Path) -> None:
+    import socket
+
+    from unvail.runs.demonstrate import run_demonstration
+    from unvail_model.errors import UnvailError
+
+    s = _scenario(tiny_config, frames=1, runs=1)
+    script = tmp_path / "s.txt"
+    script.write_text("5: 2\n40: a\n60: a\n")
+    plain = run_demonstration(s, out_dir=tmp_path / "a", bag=tmp_path / "a" / "bag",
+                              script=script, real_time_factor=0, ui=False)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        # WHEN the port is taken: refused, naming it and the way out
+        with pytest.raises(UnvailError, match=rf"cannot serve Foxglove on 127\.0\.0\.1:{port}"):
+            run_demonstration(s, out_dir=tmp_path / "b", bag=tmp_path / "b" / "bag",
+                              script=script, real_time_factor=0, ui=False, foxglove=port)
+        assert not (tmp_path / "b" / "bag").exists()   # stopped before any bag
+    # WHEN served to Foxglove on a free port, THEN the same run and the same bag, byte for byte
+    served = run_demonstration(s, out_dir=tmp_path / "c", bag=tmp_path / "c" / "bag",
+                               script=script, real_time_factor=0, ui=False, foxglove=0)
+    assert served.completed and served.decisions == plain.decisions
+    assert (tmp_path / "c" / "bag" / "bag.mcap").read_bytes() == \
+        (tmp_path / "a" / "bag" / "bag.mcap").read_bytes()
+
+
+@pytest.mark.ros
 def test_autopilot_events_are_marked_in_the_data_set(ros_domain_id: int, tiny_config: Path,
                                                      tmp_path: Path) -> None:
     from unvail.data.convert import samples_from_bags

@@ -6,10 +6,12 @@ the graph published."""
 from __future__ import annotations
 
 import json
+import re
 import socket
 import struct
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -20,6 +22,8 @@ pytestmark = pytest.mark.ros
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01   # binary opcode: uint8 op, uint32 subscription id, uint64 time, payload
+TIME = 0x02           # binary opcode: uint8 op, uint64 timestamp (ns)
+CLIENT_MESSAGE_DATA = 0x01   # client binary opcode: uint8 op, uint32 channel id, payload
 
 
 class Client:
@@ -36,6 +40,9 @@ class Client:
         self.channels: dict[str, dict[str, Any]] = {}
         self.data: dict[int, list[bytes]] = {}
         self.server_info: dict[str, Any] | None = None
+        self.times: list[int] = []
+        self.error: BaseException | None = None
+        self.statuses: list[dict[str, Any]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
         if read:
@@ -55,6 +62,13 @@ class Client:
                         self.channels[ch["topic"]] = ch
 
     def _read(self) -> None:
+        try:
+            self._read_frames()
+        except BaseException as err:   # kept for the test to see (a thread's error is lost)
+            self.error = err
+            raise
+
+    def _read_frames(self) -> None:
         import websocket
 
         while not self._stop.is_set():
@@ -68,16 +82,35 @@ class Client:
                 msg = json.loads(frame)
                 if msg.get("op") == "serverInfo":
                     self.server_info = msg
+                elif msg.get("op") == "status":
+                    self.statuses.append(msg)
                 elif msg.get("op") == "advertise":
                     for ch in msg["channels"]:
                         self.channels[ch["topic"]] = ch
             elif opcode == websocket.ABNF.OPCODE_BINARY and frame[0] == MESSAGE_DATA:
                 sub, _t = struct.unpack_from("<IQ", frame, 1)
                 self.data.setdefault(sub, []).append(bytes(frame[13:]))
+            elif opcode == websocket.ABNF.OPCODE_BINARY and frame[0] == TIME:
+                self.times.append(struct.unpack_from("<Q", frame, 1)[0])
 
     def subscribe(self, sub_id: int, topic: str) -> None:
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": sub_id, "channelId": self.channels[topic]["id"]}]}))
+
+    def subscribe_all(self) -> None:
+        """Subscribe to every advertised channel in one message."""
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": ch["id"]} for i, ch in enumerate(self.channels.values())]}))
+
+    def advertise(self, channel_id: int, topic: str, schema_name: str,
+                  encoding: str = "cdr") -> None:
+        """Advertise a channel to publish on (the clientPublish capability)."""
+        self.ws.send(json.dumps({"op": "advertise", "channels": [
+            {"id": channel_id, "topic": topic, "encoding": encoding,
+             "schemaName": schema_name}]}))
+
+    def publish(self, channel_id: int, payload: bytes) -> None:
+        self.ws.send_binary(struct.pack("<BI", CLIENT_MESSAGE_DATA, channel_id) + payload)
 
     def close(self) -> None:
         self._stop.set()
@@ -86,9 +119,10 @@ class Client:
             self._thread.join(timeout=10)
 
 
-def _wait(what: str, done: Any, timeout: float = 30.0) -> None:
+def _wait(what: str, done: Any, timeout: float = 30.0, client: Client | None = None) -> None:
     deadline = time.monotonic() + timeout
     while not done():
+        assert client is None or client.error is None, f"the client failed: {client.error!r}"
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         time.sleep(0.01)
 
@@ -213,9 +247,29 @@ def test_a_client_that_stops_reading_never_stalls_the_lockstep(ros_domain_id: in
         start = time.monotonic()
         done = threading.Thread(target=spin_until_done, args=(executor, bs.done), daemon=True)
         done.start()
+        # AND, while the run goes, other clients connect, subscribe to everything at once and
+        # drop their connection without a word (no unsubscribe, no close frame)
+        churned = 0
+        watched = set(stuck.channels)
+        while done.is_alive() and churned < 5 and time.monotonic() - start < 120:
+            other = Client(port)
+            _wait("the advertisements", lambda: watched <= set(other.channels))  # noqa: B023
+            other.subscribe_all()
+            other._stop.set()
+            other.ws.sock.close()
+            churned += 1
         done.join(timeout=120)
         # THEN the run completes (the bridge forwarded everything; the stuck socket lost it)
         assert not done.is_alive(), "the lockstep stalled behind a client that stopped reading"
+        assert churned >= 1
+        # AND the dropped clients' subscriptions are gone: the bridge reads what the stuck
+        # client still subscribes to, no more
+        def only_the_stuck_clients() -> bool:
+            assert bridge is not None
+            bridge.apply()
+            return set(bridge.readers) == watched and all(
+                bridge._watchers[t] == 1 for t in watched)
+        _wait("the dropped clients' readers gone", only_the_stuck_clients)
         assert bs.exit_code == 0 and bridge.forwarded > cfg.frames * cfg.events_per_frame
         assert bridge.forwarded_bytes > 2 * _max_send_buffer()
         # AND a new client still connects and is served
@@ -276,25 +330,40 @@ def test_ros2_run_foxglove_node_serves_and_stops_on_ctrl_c(ros_domain_id: int) -
     assert bad.returncode == 2 and "parameter 'port' = 70000 is invalid" in bad.stderr
 
 
-def test_unvail_launch_foxglove_serves_the_separate_process_graph(
-        colcon_install: Any, ros_domain_id: int, tiny_config: Any, tmp_path: Any) -> None:
-    import signal
-
+def test_unvail_launch_foxglove_flown_from_a_client(
+        colcon_install: Any, ros_domain_id: int, tiny_config: Any, tmp_path: Any,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from rosbags.typesys import Stores, get_typestore
     from test_launch import Launcher, _gone
 
-    # GIVEN `unvail launch --foxglove PORT` of a run far longer than the test (interrupted)
+    from unvail.data.convert import samples_from_bags
+    from unvail.data.demonstrators import demonstrator_per_sample
+    from unvail_ros import topics
+
+    # GIVEN `unvail launch --foxglove PORT --policy human --start-paused` with a bag
     port = _free_port()
-    launcher = Launcher(["--config", str(tiny_config), "--runs", "1", "--frames", "5000",
-                         "--out", str(tmp_path / "out"), "--foxglove", str(port)],
+    out, bag = tmp_path / "out", tmp_path / "bag"
+    launcher = Launcher(["--config", str(tiny_config), "--runs", "1", "--frames", "2",
+                         "--out", str(out), "--bag", str(bag), "--policy", "human",
+                         "--start-paused", "--foxglove", str(port)],
                         colcon_install, ros_domain_id)
     client = None
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")   # to see the nodes
+    view = _GraphView()
     try:
         pids = launcher.pids()
         assert "foxglove" in pids
-        launcher.wait_for(rf"Foxglove: open ws://127\.0\.0\.1:{port}")
-        launcher.wait_for(r"run 0 frame \d+")   # the graph runs
+        # (the bridge takes the graph over UDP: a viewer on a full shared-memory port gets
+        # nothing: unvail.system.node_commands.VIEWER_TRANSPORTS)
+        environ = (Path("/proc") / str(pids["foxglove"]) / "environ").read_bytes()
+        assert b"FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in environ.split(b"\0")
+        launcher.wait_for(rf"Foxglove: open ws://127\.0\.0\.1:{port}.*watch and fly")
+        # THEN it is paced for a person and waits for the go
+        launcher.wait_for(r"paced at real_time_factor 10 for a person watching")
+        launcher.wait_for(r"paused before the first event: publish false on /bs/pause")
 
-        # WHEN a client connects and subscribes to the X2 records
+        # WHEN a client connects, subscribes to the X2 records and flies: a UE, the pace
+        # (twice the default), then the go
         def connected() -> bool:
             nonlocal client
             try:
@@ -304,19 +373,216 @@ def test_unvail_launch_foxglove_serves_the_separate_process_graph(
                 return False
         _wait("the bridge's server", connected, timeout=60)
         assert client is not None
-        _wait("/x2/scheduling advertised", lambda: "/x2/scheduling" in client.channels,  # type: ignore[union-attr]
+        _wait("the command topics advertised", lambda: {topics.X2, topics.UAV_COMMAND,
+                                                        topics.BS_PAUSE}
+              <= set(client.channels), timeout=60)  # type: ignore[union-attr]
+        client.subscribe(1, topics.X2)
+        # (the graph does not wait for viewers: the go comes once the bridge reads X2)
+        _wait("the bridge's X2 reader", lambda: "foxglove" in view.subscribers(topics.X2),
               timeout=60)
-        client.subscribe(1, "/x2/scheduling")
-        # THEN X2 records of the running graph arrive as CDR (Float64MultiArray: the
-        # encapsulation header, then the layout and the record's floats)
-        _wait("X2 records", lambda: len(client.data.get(1, [])) >= 10, timeout=60)  # type: ignore[union-attr]
-        record = client.data[1][0]
-        assert record[:4] in (b"\x00\x01\x00\x00", b"\x00\x00\x00\x00") and len(record) > 40
-        # AND Ctrl-C ends the launch and every node, the bridge too
-        launcher.proc.send_signal(signal.SIGINT)
-        launcher.finish(timeout=120)
+        client.advertise(1, topics.UAV_COMMAND, "std_msgs/msg/Int32")
+        client.advertise(2, topics.BS_REAL_TIME_FACTOR, "std_msgs/Float64", encoding="json")
+        client.advertise(3, topics.BS_PAUSE, "std_msgs/msg/Bool", encoding="json")
+        uav_log = out / "logs" / "uav.log"
+
+        def commanded() -> bool:
+            client.publish(1, b"\x00\x01\x00\x00" + struct.pack("<i", 3))  # type: ignore[union-attr]
+            return "serve UE 3 from the next decision" in uav_log.read_text()
+        # (publishing again until the UAV has one: the bridge's writers match the UAV's
+        # reader a moment after the client's channel is accepted)
+        _wait("the UAV to take the command", commanded, timeout=60)
+
+        def started() -> bool:
+            client.publish(1, b"\x00\x01\x00\x00" + struct.pack("<i", 3))  # type: ignore[union-attr]
+            client.publish(2, b'{"data": 20.0}')  # type: ignore[union-attr]
+            client.publish(3, b'{"data": false}')  # type: ignore[union-attr]
+            return any(re.search(r"run 0 frame 0", line) for line in launcher.lines)
+        # (again until the graph runs, for the same reason, and so that the recorder, which
+        # starts after the bridge and the UAV, has them too; the same command again and
+        # false on a running graph change nothing)
+        _wait("the graph to run", started, timeout=60)
+        # AND the X2 records of the running graph reach the client (paced at 20: the run's
+        # 200 events last at least 1.7 s)
+        _wait("X2 records at the client", lambda: bool(client.data.get(1)), timeout=60,  # type: ignore[union-attr]
+              client=client)
+        # THEN the run completes, every node (the bridge too) ends, and the bag has the
+        # person's commands and decisions: every event served UE 3 (the command came first)
+        assert launcher.finish(timeout=120) == 0, launcher.output()
         assert all(_gone(pid) for pid in pids.values())
+        records = [_record(d) for d in client.data[1]]
+        assert {(r[0], r[1]) for r in records} == {(0.0, 1.0)}   # run 0, attempt 1
     finally:
         if client is not None:
             client.close()
+        view.close()
         launcher.stop_everything()
+    store = get_typestore(Stores.ROS2_JAZZY)
+    pause = [store.deserialize_cdr(m, "std_msgs/msg/Bool").data
+             for m in _bag_messages(bag, topics.BS_PAUSE)]
+    assert pause and set(pause) == {False}
+    commands = {store.deserialize_cdr(m, "std_msgs/msg/Int32").data
+                for m in _bag_messages(bag, topics.UAV_COMMAND)}
+    assert commands == {3}
+    factors = {store.deserialize_cdr(m, "std_msgs/msg/Float64").data
+               for m in _bag_messages(bag, topics.BS_REAL_TIME_FACTOR)}
+    assert factors == {20.0}
+    samples = samples_from_bags([bag])
+    who = demonstrator_per_sample(samples)
+    assert who is not None and set(who) == {"human"} and len(who) == 200
+    assert set(samples.ue) == {3}
+
+
+class _GraphView:
+    """A node of the test's own, in the test's ROS_DOMAIN_ID, that looks at the graph."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("graph_view", context=self.context)
+
+    def subscribers(self, topic: str) -> set[str]:
+        """The names of the nodes that subscribe to ``topic``."""
+        return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _bag_messages(bag: Any, topic: str) -> list[bytes]:
+    """The raw CDR bytes of ``topic``'s messages in a bag, in order (rosbags' reader)."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [bytes(raw) for _c, _t, raw in reader.messages(connections=conns)]
+
+
+def _record(data: bytes) -> list[float]:
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    return list(deserialize_message(data, Float64MultiArray).data)
+
+
+def test_a_command_published_from_a_client_changes_the_next_decision_and_lands_in_the_bag(
+        ros_domain_id: int, tmp_path: Any) -> None:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+    from rosbags.typesys import Stores, get_typestore
+
+    from unvail.bags.recorder_node import BagRecorderNode
+    from unvail.data.convert import samples_from_bags
+    from unvail.data.demonstrators import demonstrator_per_sample
+    from unvail.live.foxglove_bridge import FoxgloveBridge
+    from unvail.runs.runner import graph_nodes, run_scenario
+    from unvail_policy.human import HumanPolicy
+    from unvail_ros import topics
+    from unvail_ros.node_main import spin_until_done
+
+    cfg = PAPER.replace(events_per_frame=200, frames=1, runs=1, seed=5)
+    # the decisions of the human policy with no command: the longest queue at every event
+    default = [r.ue for r in run_scenario(cfg, engine="direct", policy=HumanPolicy(),
+                                          trace=True).trace]
+    port = _free_port()
+    bag = tmp_path / "bag"
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    client = None
+    bridge = None
+    executor = None
+    try:
+        recorder = BagRecorderNode(bag, scenario=cfg, context=context, parameter_overrides=[
+            Parameter("demonstration", value=True)])
+        # the BS holds the graph before its first event until /bs/pause says false
+        bs, uav, ues = graph_nodes(context, cfg, HumanPolicy(), extra_subscribers=1,
+                                   bs_parameters={"start_paused": True})
+        hook = uav._human
+        bridge = FoxgloveBridge(port=port, context=context)
+        nodes = [recorder, bs, uav, *ues, bridge]
+        _wait("the graph's topics", lambda: {topics.UAV_DECISION, topics.X2}
+              <= set(bridge.discover()) | set(bridge.channels))
+        client = Client(port)
+        _wait("the server's info and advertisements", lambda: client.server_info is not None
+              and {topics.UAV_DECISION, topics.X2} <= set(client.channels))
+        info = client.server_info
+        assert {"clientPublish", "time"} <= set(info["capabilities"])
+        assert set(info["supportedEncodings"]) == {"cdr", "json"}
+        client.subscribe(1, topics.UAV_DECISION)
+        # WHEN the client advertises two command channels and two it may not have
+        client.advertise(1, topics.BS_PAUSE, "std_msgs/msg/Bool", encoding="json")
+        client.advertise(2, topics.UAV_COMMAND, "std_msgs/msg/Int32")
+        client.advertise(3, topics.UAV_DECISION, "std_msgs/msg/Float64MultiArray")
+        client.advertise(4, topics.UAV_COMMAND, "std_msgs/msg/String")
+        # THEN the two others are refused, logged and told to the client
+        _wait("the refusals", lambda: len(client.statuses) >= 2)
+        assert len(bridge.refused) == 2 and len(bridge._inbound) == 2
+        assert f"may not publish on {topics.UAV_DECISION}" in client.statuses[0]["message"]
+        assert "takes std_msgs/msg/Int32" in client.statuses[1]["message"]
+        client.publish(3, b"\x00\x01\x00\x00" + b"\x00" * 48)   # dropped, never published
+        _wait("the bridge to read /uav/decision", lambda: bridge.apply() or (
+            topics.UAV_DECISION in bridge.readers and bridge.clock_reader is not None))
+        _wait("the readers and writers matched", lambda: (
+            hook.decision_pub.get_subscription_count() >= 2
+            and bridge._command_pubs[topics.BS_PAUSE].get_subscription_count() >= 2
+            and bridge._command_pubs[topics.UAV_COMMAND].get_subscription_count() >= 2))
+        executor = EventsExecutor(context=context)
+        for n in nodes:
+            executor.add_node(n)
+        spinner = threading.Thread(target=spin_until_done, args=(executor, bs.done),
+                                   daemon=True)
+        spinner.start()
+        # AND with the graph held before its first event (start_paused), a command (CDR:
+        # encapsulation CDR_LE, int32) for a UE the rule would not serve there, then a
+        # malformed one, then the pause lifted (JSON)
+        _wait("the graph held before its first event", lambda: bs._pacer.holding, timeout=60)
+        held = bs._event_clock.event
+        assert held == 0 and not client.data.get(1)
+        k = (default[held] + 1) % cfg.ue_count
+        client.publish(2, b"\x00\x01\x00\x00" + struct.pack("<i", k))
+        _wait("the UAV to take the command", lambda: hook.commands == 1)
+        client.publish(2, b"\x00\x01")
+        _wait("the malformed command refused", lambda: len(bridge.refused) == 3)
+        client.publish(1, b'{"data": false}')
+        spinner.join(timeout=120)
+        assert not spinner.is_alive() and bs.exit_code == 0
+        assert bridge.commands == {topics.BS_PAUSE: 1, topics.UAV_COMMAND: 1}
+        assert bridge.dropped_messages == 2
+        executor.shutdown()
+        executor = None
+        recorder.close()
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if client is not None:
+            client.close()
+        if bridge is not None:
+            bridge.close()
+        rclpy.try_shutdown(context=context)
+    # THEN the decision at the held event is the client's UE, not the rule's, and stays it
+    decisions = [_record(d) for d in _bag_messages(bag, topics.UAV_DECISION)]
+    assert [int(r[3]) for r in decisions] == list(range(cfg.events_per_frame))
+    ue, by, commanded = ([int(r[i]) for r in decisions] for i in (5, 6, 7))
+    assert ue[held] == k != default[held]
+    assert set(ue[held:]) == {k} and set(by[held:]) == {1} and set(commanded[held:]) == {k}
+    # AND the forwarded bytes are the bag's bytes of the same messages
+    assert client.data[1] == _bag_messages(bag, topics.UAV_DECISION)
+    # AND the commands are in the bag as the terminal's are, the data set marks the person's
+    store = get_typestore(Stores.ROS2_JAZZY)
+    assert [store.deserialize_cdr(m, "std_msgs/msg/Bool").data
+            for m in _bag_messages(bag, topics.BS_PAUSE)] == [False]
+    assert [store.deserialize_cdr(m, "std_msgs/msg/Int32").data
+            for m in _bag_messages(bag, topics.UAV_COMMAND)] == [k]
+    who = demonstrator_per_sample(samples_from_bags([bag]))
+    assert who is not None and set(who) == {"human"} and len(who) == cfg.events_per_frame
+    # AND the server's time was the graph's simulated time (run 0 starts at 5 s), in order
+    assert client.times and client.times == sorted(client.times)
+    assert client.times[0] >= 5e9 and client.times[-1] <= 5e9 + decisions[-1][4] * 1e9

@@ -313,6 +313,40 @@ def test_killed_bs_is_restarted_with_resume(launch: Callable[..., Launcher], tin
     assert launcher.shm_left() == []
 
 
+def test_a_watched_or_flown_launch_is_paced_for_a_person(tiny_config: Path,
+                                                         tmp_path: Path) -> None:
+    from unvail.system.errors import LaunchError
+    from unvail.system.launch import LaunchOptions, node_commands, real_time_factor
+
+    exes = {name: Path(f"/x/{name}") for name in ("ue_node", "uav_node", "bs_node",
+                                                   "recorder_node", "foxglove_node")}
+    scenario = scenario_from_file(tiny_config)
+
+    def commands(**kw: object) -> dict[str, list[str]]:
+        options = LaunchOptions(config=tiny_config, out=tmp_path / "out",
+                                bag=tmp_path / "bag", **kw)  # type: ignore[arg-type]
+        return node_commands(options, scenario, exes)
+
+    # GIVEN nobody watching: the file's pace, no demonstration topics
+    plain = commands()
+    assert not any(a.startswith("real_time_factor:=") for a in plain["bs"])
+    assert "demonstration:=true" not in plain["recorder"]
+    # WHEN watched from Foxglove or flown by a person: paced at 10, the person's topics
+    # recorded, the UAV's policy given for the node by name (the file's `uav:` section
+    # would keep its own over a -p for every node)
+    watched = commands(foxglove=8765)
+    assert watched["bs"][-2:] == ["-p", "real_time_factor:=10.0"]
+    flown = commands(policy="human", start_paused=True)
+    assert "real_time_factor:=10.0" in flown["bs"] and "start_paused:=true" in flown["bs"]
+    assert flown["uav"][-2:] == ["-p", "uav:policy:=human"]
+    assert flown["recorder"][-2:] == ["-p", "demonstration:=true"]
+    # AND --real-time-factor wins, 0 too; a negative one is refused before any node starts
+    assert "real_time_factor:=0.0" in commands(foxglove=1, real_time_factor=0.0)["bs"]
+    with pytest.raises(LaunchError, match=r"--real-time-factor -1 is invalid: allowed >= 0"):
+        real_time_factor(LaunchOptions(config=tiny_config, out=tmp_path,
+                                       real_time_factor=-1.0))
+
+
 def test_parameter_rewrite_and_recording_of_every_recorder(tiny_config: Path,
                                                            tmp_path: Path) -> None:
     # GIVEN the node commands of a launch with a bag

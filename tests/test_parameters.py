@@ -226,6 +226,40 @@ def test_node_check_refuses_p_overrides_that_did_not_take_effect(
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.ros
+def test_a_node_section_keeps_its_value_over_p_for_every_node_but_not_over_p_for_the_node(
+        ros_domain_id: int) -> None:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    from unvail_ros.params import check_node_overrides
+
+    def check(extra: list[str]) -> str:
+        """The UAV node's policy with config/paper.yaml (its `uav:` section says expert)."""
+        args = ["uav_node", "--ros-args", "--params-file", str(REPO / "config/paper.yaml"),
+                *extra]
+        ctx = Context()
+        rclpy.init(context=ctx, args=args)
+        try:
+            node = Node("uav", context=ctx, automatically_declare_parameters_from_overrides=True)
+            try:
+                check_node_overrides(node, args)
+                return str(node.get_parameter("policy").value)
+            finally:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+    # a -p for every node loses to the file's section: refused, naming the form that works
+    with pytest.raises(ConfigError, match=r"-p policy:=human did not take effect on node /uav"
+                                          r".*give -p uav:policy:=VALUE"):
+        check(["-p", "policy:=human"])
+    # the node's own -p wins; another node's is not this node's
+    assert check(["-p", "uav:policy:=human"]) == "human"
+    assert check(["-p", "bs:policy:=human"]) == "expert"
+
+
 class _nothing:
     def __enter__(self) -> None:
         return None

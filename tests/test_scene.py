@@ -391,7 +391,16 @@ def test_foxglove_layout_plots_existing_fields(repo_root: Path) -> None:
     assert three_d["followTf"] == topics.CELL_FRAME
     assert three_d["topics"][topics.SCENE]["visible"]
     kinds = {pid.split("!")[0] for pid in panels}
-    assert kinds == {"3D", "Plot", "DiagnosticSummary", "DiagnosticStatusPanel"}
+    assert kinds == {"3D", "Plot", "DiagnosticSummary", "DiagnosticStatusPanel", "Publish"}
+    # AND a Publish panel for each command a client may publish, with a message of its type
+    from unvail.live.foxglove_bridge import COMMANDS
+
+    store_ = get_typestore(Stores.ROS2_JAZZY)
+    publish = {cfg["topicName"]: cfg for pid, cfg in panels.items() if pid.startswith("Publish")}
+    assert {t: c["datatype"] for t, c in publish.items()} == COMMANDS
+    for topic, cfg in publish.items():
+        assert set(json.loads(cfg["value"])) == {
+            f for f, _ in store_.fielddefs[COMMANDS[topic]][1]}, topic
     for pid, cfg in panels.items():
         if pid.startswith("Diagnostic"):
             assert cfg["topicToRender"] == topics.DIAGNOSTICS

@@ -282,7 +282,7 @@ class BsNode(GraphNode):
             # The attempt is on disk before its first record goes out: a BS that is killed
             # and resumed continues with a higher one (docs/faults.md).
             self._write_summary()
-        self._publish_event()
+        self._pacer.first_event()
 
     # The callbacks below run once or more per event: bound C calls, few attribute lookups.
     def _publish_event(self) -> None:

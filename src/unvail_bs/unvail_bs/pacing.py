@@ -8,7 +8,8 @@ quarter of a second behind, the anchor moves up (no burst to catch up).
 
 Changed live by ``ros2 param set /bs real_time_factor X`` or a ``std_msgs/Float64`` on
 ``/bs/real_time_factor``; ``std_msgs/Bool`` on ``/bs/pause`` (``true``) holds the graph before
-its next event until ``false``. Holding uses one steady-clock timer, started only while an event
+its next event until ``false``; ``start_paused`` (BS parameter, default false) holds it before
+its first event until then. Holding uses one steady-clock timer, started only while an event
 waits; at factor 0 and not paused the next event is published at once, with no timer.
 """
 
@@ -23,11 +24,11 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
 
 from unvail_model.errors import ConfigError
 from unvail_ros import topics
 from unvail_ros.params import declare, get
+from unvail_ros.qos import COMMAND_QOS
 
 __all__ = ["Pacer", "PARAMETER"]
 
@@ -60,8 +61,10 @@ class Pacer:
         declare(node, PARAMETER, 0.0, "0: as fast as possible; x > 0: x simulated seconds per "
                 "wall second (1: real time)")
         self.node = node
+        declare(node, "start_paused", False, "hold the graph before its first event until "
+                "false on /bs/pause (time to connect a viewer)")
         self.factor = check_factor(get(node, PARAMETER))
-        self.paused = False
+        self.paused = bool(get(node, "start_paused"))
         self._publish, self._interrupt = publish, interrupt
         self._sim_time, self._stopping = sim_time, stopping
         self._anchor: tuple[float, float] | None = None   # (wall, simulated) seconds
@@ -69,7 +72,7 @@ class Pacer:
         self._timer = node.create_timer(_TICK_S, self._tick, autostart=False,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         node.add_on_set_parameters_callback(self._on_parameters)
-        qos = QoSProfile(depth=10)
+        qos = COMMAND_QOS
         node.create_subscription(topics.msg_class(topics.BOOL), topics.BS_PAUSE,
                                  self._on_pause, qos)
         node.create_subscription(topics.msg_class(topics.FLOAT64), topics.BS_REAL_TIME_FACTOR,
@@ -107,7 +110,17 @@ class Pacer:
         if self._held and not self.paused:
             self._tick()
 
+    @property
+    def holding(self) -> bool:
+        """Whether the next event waits for the end of a pause (it is not published yet)."""
+        return self._held and self.paused
+
     # -- the next event ----------------------------------------------------------------------
+    def first_event(self) -> None:
+        """Publish a run's first event now, or hold it while paused (the pace starts anew)."""
+        self._anchor = None
+        self.next_event()
+
     def next_event(self) -> None:
         """Publish the next event now, or hold it until its paced time or the end of a pause."""
         if not self.factor and not self.paused:

@@ -23,6 +23,7 @@ from .errors import ConfigError
 
 __all__ = [
     "ScenarioConfig",
+    "WATCHED_REAL_TIME_FACTOR",
     "load_parameter_file",
     "scenario_from_parameters",
     "scenario_from_file",
@@ -258,12 +259,19 @@ NODE_PARAMETERS: dict[str, dict[str, Any]] = {
     "bs": {"output_dir": "", "discovery_timeout": 60.0, "extra_subscribers": 0,
            "first_run": 0, "telemetry_period": 10, "real_time_factor": 0.0,
            "response_timeout": 5.0, "rejoin_timeout": 30.0, "resume": False,
-           "max_attempts": 10},
+           "max_attempts": 10, "start_paused": False},
     "uav": {"policy": "expert", "model_path": "", "telemetry_period": 10},
     "ue": {"ue_id": 0, "arrival_rate": 0.0, "sector": -1},
     "recorder": {"bag_path": "", "topics": ("",), "all_topics": False,
-                 "discovery_period": 0.1, "status_period": 0.0, "recording": ""},
+                 "discovery_period": 0.1, "status_period": 0.0, "recording": "",
+                 "demonstration": False},
 }
+
+#: The BS's ``real_time_factor`` for a run a person watches or flies (``unvail demonstrate``,
+#: ``unvail launch --foxglove`` or ``--policy human``): ten simulated seconds per wall second.
+#: An event of the paper scenario lasts about 0.17 simulated s, so about 57 events a second, a
+#: frame of 1000 events in about 17 s: the queues and the UAV's moves can be followed by eye.
+WATCHED_REAL_TIME_FACTOR = 10.0
 
 #: Parameters rclpy itself declares or reads on every node (accepted everywhere, not checked).
 STANDARD_PARAMETERS: frozenset[str] = frozenset({"use_sim_time", "start_type_description_service"})

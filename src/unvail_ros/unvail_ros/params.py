@@ -184,11 +184,19 @@ def check_node_overrides(node: Node, args: Sequence[str] | None = None) -> None:
         if name in known or is_standard_parameter(name):
             continue
         raise unknown_parameter_error(name, where, known)
-    last = dict(ros_parameter_arguments(args or ()))
-    for name, text in last.items():
+    last: dict[str, tuple[str, str]] = {}   # name -> (the argument's name, value text)
+    for arg, text in ros_parameter_arguments(args or ()):
+        target, sep, name = arg.rpartition(":")   # `-p node:name:=value`: that node's only
+        if sep and target.lstrip("/") not in (node.get_name(),
+                                              node.get_fully_qualified_name().lstrip("/")):
+            continue
+        last[name] = (arg, text)
+    for name, (arg, text) in last.items():
         if name in overrides and not _same_value(text, overrides[name]):
             raise ConfigError(
-                f"-p {name}:={text} did not take effect on node "
+                f"-p {arg}:={text} did not take effect on node "
                 f"{node.get_fully_qualified_name()}: it has {name} = {overrides[name]!r} from "
-                "--params-file, which rcl keeps over a -p given before the file or with a value "
-                "of another type; give -p after --params-file, with a value of the file's type")
+                "--params-file, which rcl keeps over a -p given before the file, over a -p for "
+                "every node when the file sets it in the node's own section, or with a value "
+                f"of another type; give -p {node.get_name()}:{name}:=VALUE after "
+                "--params-file, with a value of the file's type")

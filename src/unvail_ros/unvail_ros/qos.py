@@ -25,7 +25,7 @@ from rclpy.qos import (
 )
 
 __all__ = ["PROTOCOL_QOS", "TELEMETRY_QOS", "CLOCK_QOS", "RECORDER_QOS", "LIVELINESS_LEASE_S",
-           "LIVELINESS_QOS", "PROGRESS_QOS"]
+           "LIVELINESS_QOS", "PROGRESS_QOS", "COMMAND_QOS"]
 
 #: Wall seconds after a node's last heartbeat (``unvail_ros.alive``) that it counts as lost.
 LIVELINESS_LEASE_S = 2.0
@@ -53,3 +53,8 @@ RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+#: A person's commands (``/uav/command``, ``/uav/autopilot``, ``/bs/pause``,
+#: ``/bs/real_time_factor``): reliable, volatile, a short history, the QoS ``ros2 topic pub``
+#: and Foxglove's Publish panel offer by default. The teleop, the Foxglove bridge and their
+#: subscribers (the UAV, the BS's pacer) all use it.
+COMMAND_QOS = QoSProfile(depth=10)

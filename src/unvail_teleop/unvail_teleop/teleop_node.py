@@ -26,13 +26,12 @@ from unvail_ros import topics
 from unvail_ros.codec import RecordCodec
 from unvail_ros.graph_node import GraphNode
 from unvail_ros.params import declare, declare_scenario, get
-from unvail_ros.qos import PROTOCOL_QOS
+from unvail_ros.qos import COMMAND_QOS, PROTOCOL_QOS
 
 from .view import TeleopView, faster, key_action, slower
 
 __all__ = ["TeleopNode", "main"]
 
-_COMMAND_QOS = QoSProfile(depth=10)  # reliable, volatile: what `ros2 topic pub` offers
 
 
 class TeleopNode(GraphNode):
@@ -76,13 +75,13 @@ class TeleopNode(GraphNode):
                                  self._on_battery, 10)
         self.create_subscription(fma, topics.FRAME_METRICS, self._on_frame, deep, raw=True)
         self.command_pub = self.create_publisher(topics.msg_class(topics.INT32),
-                                                 topics.UAV_COMMAND, _COMMAND_QOS)
+                                                 topics.UAV_COMMAND, COMMAND_QOS)
         self.autopilot_pub = self.create_publisher(topics.msg_class(topics.BOOL),
-                                                   topics.UAV_AUTOPILOT, _COMMAND_QOS)
+                                                   topics.UAV_AUTOPILOT, COMMAND_QOS)
         self.pause_pub = self.create_publisher(topics.msg_class(topics.BOOL),
-                                               topics.BS_PAUSE, _COMMAND_QOS)
+                                               topics.BS_PAUSE, COMMAND_QOS)
         self.factor_pub = self.create_publisher(topics.msg_class(topics.FLOAT64),
-                                                topics.BS_REAL_TIME_FACTOR, _COMMAND_QOS)
+                                                topics.BS_REAL_TIME_FACTOR, COMMAND_QOS)
         self.on_event: Callable[[TeleopView], None] | None = None
 
     # -- records -----------------------------------------------------------------------------

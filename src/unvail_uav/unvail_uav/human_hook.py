@@ -17,17 +17,13 @@ from __future__ import annotations
 from typing import Any
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 
 from unvail_policy.human import DECIDERS, CommandError, HumanPolicy
 from unvail_ros import topics
 from unvail_ros.codec import RecordCodec, raw_publish
-from unvail_ros.qos import PROTOCOL_QOS
+from unvail_ros.qos import COMMAND_QOS, PROTOCOL_QOS
 
-__all__ = ["HumanHook", "COMMAND_QOS"]
-
-#: QoS of the command subscriptions (and of the teleop's publishers).
-COMMAND_QOS = QoSProfile(depth=10)
+__all__ = ["HumanHook"]
 
 _CODE = {name: float(i) for i, name in enumerate(DECIDERS)}
 

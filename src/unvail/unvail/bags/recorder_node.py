@@ -14,6 +14,8 @@ In the in-process runner it is one more node of the executor; on its own:
     ros2 run unvail recorder_node --ros-args --params-file config/paper.yaml \
         -p bag_path:=bags/run0                 # all of the graph's topics (ue_count from file)
     ros2 run unvail recorder_node --ros-args -p bag_path:=b -p all_topics:=true   # everything
+    ros2 run unvail recorder_node --ros-args -p bag_path:=b -p demonstration:=true
+                                           # and a person's commands, the UAV's decisions
     ros2 run unvail recorder_node --ros-args -p bag_path:=b -p "topics:=[/x2/scheduling]"
 
 Ctrl-C or SIGTERM closes the bag (index and ``metadata.yaml`` written).
@@ -120,6 +122,8 @@ class BagRecorderNode(GraphNode):
         declare(self, "bag_path", "", "folder of the new bag (default rosbag2_<date-time>)")
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY)
         declare(self, "all_topics", False, "record every topic discovered, not a list")
+        declare(self, "demonstration", False, "also record a person's commands and the UAV's "
+                "decisions (policy human: unvail_ros.topics.demonstration_topics)")
         declare(self, "discovery_period", 0.1, "seconds between looks for new topics")
         declare(self, "status_period", 0.0,
                 "seconds between 'recorded N messages' log lines; 0: off")
@@ -136,6 +140,8 @@ class BagRecorderNode(GraphNode):
             except ParameterUninitializedException:
                 topics = []
         graph = graph_topics.all_topics(self.n)
+        if bool(get(self, "demonstration")):
+            graph = {**graph, **graph_topics.demonstration_topics()}
         wanted = topics or (list(graph) if not self.discover_all else [])
         path = bag_path if bag_path is not None else (str(get(self, "bag_path")) or
                                                       default_bag_path())

@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real-time-factor", type=float, default=DEFAULT_REAL_TIME_FACTOR,
                    help="simulated seconds per wall second (default 10: a frame of ~185 s "
                         "takes ~18 s; 0: as fast as possible); + and - change it live")
+    p.add_argument("--foxglove", type=int, default=None, nargs="?", const=8765, metavar="PORT",
+                   help="also serve the graph to Foxglove on ws://127.0.0.1:PORT (default "
+                        "8765): watch it and fly from its panels (docs/viewers.md)")
     p.add_argument("--no-ui", action="store_true",
                    help="no terminal UI (needs --script): a scripted demonstration headless")
     p.add_argument("--telemetry-period", type=int, default=10,
@@ -45,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         scenario, out_dir=args.out, bag=args.bag, frames=args.frames, seed=args.seed,
         first_run=args.first_run, script=args.script, real_time_factor=args.real_time_factor,
         ui=False if args.no_ui else None, telemetry_period=args.telemetry_period,
-        force=args.force)
+        force=args.force, foxglove=args.foxglove)
     d = result.decisions
     print(f"{len(result.frames)} finished frame(s), {result.events} events in "
           f"{result.wall_time:.1f} s; decisions: {d.get('human', 0)} yours, "

@@ -28,6 +28,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove", type=int, default=None, nargs="?", const=8765, metavar="PORT",
                    help="serve every topic to Foxglove on ws://127.0.0.1:PORT (default 8765): "
                         "the foxglove_node, docs/viewers.md")
+    p.add_argument("--real-time-factor", type=float, default=None, metavar="X",
+                   help="the BS's pace: X simulated seconds per wall second, 0: as fast as it "
+                        "goes (default: 10 with --foxglove or --policy human, else config)")
+    p.add_argument("--start-paused", action="store_true",
+                   help="hold the graph before its first event until false on /bs/pause "
+                        "(time to connect Foxglove)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the nodes (default: the environment's ROS_DOMAIN_ID "
                         "if set, else one no process here uses)")
@@ -66,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     options = LaunchOptions(
         config=args.config or default_config(), out=args.out, runs=args.runs,
         frames=args.frames, seed=args.seed, bag=args.bag, respawn=args.respawn,
-        foxglove=args.foxglove,
+        foxglove=args.foxglove, real_time_factor=args.real_time_factor,
+        start_paused=args.start_paused,
         domain_id=args.domain_id, telemetry_period=args.telemetry_period, policy=args.policy,
         model=args.model, bs_parameters=bs, install_base=args.install_base, grace=args.grace,
         progress=not args.quiet)

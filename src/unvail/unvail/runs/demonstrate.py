@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from unvail_model import __version__
-from unvail_model.config import ScenarioConfig
+from unvail_model.config import WATCHED_REAL_TIME_FACTOR, ScenarioConfig
 from unvail_model.errors import UnvailError
 from unvail_model.metrics import FrameMetrics
 from unvail_model.output import FramesWriter, write_json_atomic
@@ -39,7 +39,7 @@ __all__ = ["DemonstrationError", "DemonstrationResult", "run_demonstration",
            "evaluate_demonstration", "script_from_bag", "DEFAULT_REAL_TIME_FACTOR"]
 
 #: A frame of about 185 simulated seconds takes about 18 s.
-DEFAULT_REAL_TIME_FACTOR = 10.0
+DEFAULT_REAL_TIME_FACTOR = WATCHED_REAL_TIME_FACTOR
 _MATCH_TIMEOUT_S = 20.0
 
 
@@ -143,13 +143,15 @@ def run_demonstration(scenario: ScenarioConfig, *, out_dir: str | Path, bag: str
                       script: str | Path | None = None,
                       real_time_factor: float = DEFAULT_REAL_TIME_FACTOR,
                       ui: bool | None = None, telemetry_period: int = 10,
-                      force: bool = False) -> DemonstrationResult:
+                      force: bool = False, foxglove: int | None = None) -> DemonstrationResult:
     """Run one run of ``frames`` frames flown by a person (or a script); see the module doc.
 
     ``ui``: ``None`` shows the UI when stdin and stdout are a terminal; ``False`` runs
     headless (needs ``script``). ``script``: a script file, or a demonstration's bag folder to
-    replay (``script_from_bag``). An existing bag is refused, an earlier demonstration in
-    ``out_dir`` too unless ``force``. Raises ``DemonstrationError`` for what cannot start.
+    replay (``script_from_bag``). ``foxglove``: also serve the graph to Foxglove on this port
+    (``unvail.live.foxglove_bridge``: watch it, and fly from its panels beside the terminal).
+    An existing bag is refused, an earlier demonstration in ``out_dir`` too unless ``force``.
+    Raises ``DemonstrationError`` for what cannot start.
     """
     import rclpy
     from rclpy.context import Context
@@ -214,11 +216,17 @@ def run_demonstration(scenario: ScenarioConfig, *, out_dir: str | Path, bag: str
     nodes: list[Any] = []
     executor = None
     recorder = None
+    bridge = None
     uav = None
     teleop = None
     failure: list[BaseException] = []
     start = time.perf_counter()
     try:
+        if foxglove is not None:   # first: a port that is taken stops it before any bag
+            from ..live.foxglove_bridge import FoxgloveBridge
+
+            bridge = FoxgloveBridge(port=foxglove, context=context)
+            nodes.append(bridge)
         recorder = BagRecorderNode(bag_path, scenario=scenario, context=context,
                                    parameter_overrides=_parameters(scenario))
         nodes.append(recorder)
@@ -317,6 +325,8 @@ def run_demonstration(scenario: ScenarioConfig, *, out_dir: str | Path, bag: str
             executor.shutdown()
         if recorder is not None:
             recorder.close()
+        if bridge is not None:
+            bridge.close()
         if uav is not None and uav._human is not None:
             result.commands, result.refused_commands = uav._human.commands, uav._human.refused
         if teleop is not None:

@@ -239,19 +239,21 @@ def _parameters(scenario: ScenarioConfig, **extra: Any) -> list[Any]:
 
 
 def graph_nodes(context: Any, scenario: ScenarioConfig, policy: Policy, *, first_run: int = 0,
-                extra_subscribers: int = 0, telemetry_period: int = 10
-                ) -> tuple[Any, Any, list[Any]]:
+                extra_subscribers: int = 0, telemetry_period: int = 10,
+                bs_parameters: dict[str, Any] | None = None) -> tuple[Any, Any, list[Any]]:
     """The BS, the UAV (deciding with ``policy``) and the UEs of ``scenario`` as nodes of one
-    process in ``context``. The UAV and UEs (all with use_sim_time) share the BS's clock, set
-    as it publishes /clock, instead of one raw subscription each: no /clock delivery per event
-    (README, "Speed"). A recorder keeps its own subscription and records /clock."""
+    process in ``context``; ``bs_parameters`` are more of the BS's (``start_paused``, ...).
+    The UAV and UEs (all with use_sim_time) share the BS's clock, set as it publishes /clock,
+    instead of one raw subscription each: no /clock delivery per event (README, "Speed"). A
+    recorder keeps its own subscription and records /clock."""
     from unvail_bs.bs_node import BsNode
     from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
 
     common = {"telemetry_period": telemetry_period}
     bs = BsNode(context=context, parameter_overrides=_parameters(
-        scenario, first_run=first_run, extra_subscribers=extra_subscribers, **common))
+        scenario, first_run=first_run, extra_subscribers=extra_subscribers, **common,
+        **(bs_parameters or {})))
     uav = UavNode(context=context, policy=policy,
                   parameter_overrides=_parameters(scenario, **common))
     ues = [UeNode(node_name=f"ue_{i}", context=context,

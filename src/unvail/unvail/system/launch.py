@@ -59,13 +59,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from unvail_model.config import ScenarioConfig, scenario_from_file
+from unvail_model.config import (
+    ScenarioConfig,
+    scenario_from_file,
+)
 from unvail_model.errors import UnvailError
 from unvail_model.signals import stop_signals
 
 from .colcon import cached_install, executable, find_sourced, install_env
 from .dds import choose_domain_id, clean_shm, shm_files
 from .errors import LaunchError
+from .node_commands import (
+    BAG_PATH,
+    VIEWER_TRANSPORTS,
+    LaunchOptions,
+    _with_parameter,
+    node_commands,
+    real_time_factor,
+)
 from .progress import FramesFollower, frame_line
 
 __all__ = [
@@ -77,8 +88,6 @@ __all__ = [
     "node_commands",
 ]
 
-#: Seconds a node gets to exit after SIGINT (the recorder: to close its bag) before SIGKILL.
-GRACE_S = 10.0
 _POLL_S = 0.05
 #: The BS's exit code for a graph that never became ready (``unvail_bs.faults``).
 EXIT_NOT_READY = 3
@@ -86,34 +95,7 @@ EXIT_NOT_READY = 3
 #: restarted again (it fails on its own: a bad parameter, an existing bag path).
 QUICK_DEATH_S = 5.0
 RESPAWN_LIMIT = 3
-#: The recorder's parameter that names its bag folder.
-BAG_PATH = "bag_path"
 _LOG_TAIL_LINES = 25
-
-
-@dataclass
-class LaunchOptions:
-    """What ``unvail launch`` starts. ``None`` keeps the parameter file's value."""
-
-    config: Path
-    out: Path
-    runs: int | None = None
-    frames: int | None = None
-    seed: int | None = None
-    bag: Path | None = None
-    respawn: bool = False
-    domain_id: int | None = None
-    telemetry_period: int | None = None
-    policy: str | None = None
-    model: str | None = None
-    #: BS parameters passed through as ``-p name:=value`` (response_timeout, rejoin_timeout,
-    #: resume, discovery_timeout, ...).
-    bs_parameters: dict[str, str] = field(default_factory=dict)
-    install_base: Path | None = None
-    grace: float = GRACE_S
-    progress: bool = True
-    #: serve the graph to Foxglove on this port (``unvail.live.foxglove_bridge``); None: no
-    foxglove: int | None = None
 
 
 @dataclass
@@ -138,60 +120,6 @@ class LaunchResult:
 
 
 # -- isolation ------------------------------------------------------------------------------------
-
-def _ros_value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return str(value)
-
-
-def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
-                  executables: dict[str, Path]) -> dict[str, list[str]]:
-    """The command line of every node, keyed by node name (``ue_0`` .. , ``uav``, ``bs``,
-    ``recorder``): the executable, the parameter file, the overrides."""
-    common = ["--ros-args", "--params-file", str(options.config)]
-    for name, value in (("runs", options.runs), ("frames", options.frames),
-                        ("seed", options.seed)):
-        if value is not None:
-            common += ["-p", f"{name}:={value}"]
-    telemetry = ([] if options.telemetry_period is None
-                 else ["-p", f"telemetry_period:={options.telemetry_period}"])
-    commands: dict[str, list[str]] = {}
-    for i in range(scenario.ue_count):
-        commands[f"ue_{i}"] = [str(executables["ue_node"]), *common, "-p", f"ue_id:={i}",
-                               "-r", f"__node:=ue_{i}"]
-    uav = [str(executables["uav_node"]), *common, *telemetry, "-r", "__node:=uav"]
-    if options.policy is not None:
-        uav += ["-p", f"policy:={options.policy}"]
-    if options.model is not None:
-        uav += ["-p", f"model_path:={options.model}"]
-    commands["uav"] = uav
-    bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
-          "-p", f"output_dir:={options.out}",
-          "-p", f"extra_subscribers:={1 if options.bag is not None else 0}"]
-    for name, setting in options.bs_parameters.items():
-        bs += ["-p", f"{name}:={_ros_value(setting)}"]
-    commands["bs"] = bs
-    if options.bag is not None:
-        commands["recorder"] = [str(executables["recorder_node"]), *common,
-                                "-r", "__node:=recorder", "-p", f"recording:={options.bag}",
-                                "-p", f"{BAG_PATH}:={options.bag}"]
-    if options.foxglove is not None:   # a viewer: no scenario parameters
-        commands["foxglove"] = [str(executables["foxglove_node"]), "--ros-args",
-                                "-r", "__node:=foxglove", "-p", f"port:={options.foxglove}"]
-    return commands
-
-
-def _with_parameter(command: list[str], name: str, value: object) -> list[str]:
-    """``command`` with the ROS parameter ``name`` set to ``value``: its (last) ``-p name:=``
-    argument replaced, or one appended."""
-    prefix = f"{name}:="
-    setting = f"{prefix}{_ros_value(value)}"
-    for i in range(len(command) - 1, 0, -1):
-        if command[i].startswith(prefix) and command[i - 1] in ("-p", "--param"):
-            return [*command[:i], setting, *command[i + 1:]]
-    return [*command, "-p", setting]
-
 
 def _pdeathsig() -> Callable[[], None] | None:
     """A ``preexec_fn`` that asks the kernel to SIGTERM the child when the launcher dies."""
@@ -345,6 +273,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     for name, value in (("runs", options.runs), ("frames", options.frames)):
         if value is not None and value < 1:
             raise LaunchError(f"--{name} {value} is invalid: allowed >= 1")
+    real_time_factor(options)   # an invalid --real-time-factor is refused before any node
     domain_id, domain_from = choose_domain_id(options.domain_id, os.environ)
     executables, env = _executables(options, say)
     env = {**env, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -356,7 +285,9 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
         frames_csv.unlink()  # a stale file would be shown as progress until the BS replaces it
     logs = options.out / "logs"
     commands = node_commands(options, scenario, executables)
-    nodes = {name: NodeProcess(name, cmd, env, logs / f"{name}.log")
+    viewer_env = {**VIEWER_TRANSPORTS, **env}
+    nodes = {name: NodeProcess(name, cmd, viewer_env if name == "foxglove" else env,
+                               logs / f"{name}.log")
              for name, cmd in commands.items()}
     bs = nodes["bs"]
     others = [n for n in nodes.values() if n.name not in ("bs", "recorder")]
@@ -383,7 +314,17 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                                                        for k, v in result.pids.items()))
             say(f"logs in {logs}; frames in {frames_csv}")
             if options.foxglove is not None:
-                say(f"Foxglove: open ws://127.0.0.1:{options.foxglove} (docs/viewers.md)")
+                say(f"Foxglove: open ws://127.0.0.1:{options.foxglove} (docs/viewers.md); "
+                    "anyone who reaches the port can watch and fly")
+            pace = real_time_factor(options)
+            if pace:
+                why = "" if options.real_time_factor is not None else \
+                    " for a person watching (--real-time-factor 0: as fast as it goes)"
+                say(f"paced at real_time_factor {pace:g}{why}")
+            if options.start_paused:
+                say("paused before the first event: publish false on /bs/pause to start "
+                    "(Foxglove's Publish panel, or ros2 topic pub --once /bs/pause "
+                    "std_msgs/msg/Bool '{data: false}')")
             while True:
                 if bs.poll() is not None and not _respawn_bs(bs, options, result, say):
                     break

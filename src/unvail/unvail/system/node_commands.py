@@ -1,0 +1,159 @@
+"""The command line of each node of ``unvail launch`` (``LaunchOptions`` -> ``node_commands``):
+the executable ``ros2 run`` starts, the parameter file, the overrides, and what a watched or
+flown launch adds (a person's pace, the recorder's demonstration topics, the bridge).
+
+The overrides of one node go to it by name (``-p uav:policy:=human``): a parameter file's own
+section for the node (``config/paper.yaml`` has ``uav:``) keeps its values over a ``-p`` for
+every node.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from unvail_model.config import (
+    WATCHED_REAL_TIME_FACTOR,
+    ScenarioConfig,
+    load_parameter_file,
+    node_kind,
+)
+
+from .errors import LaunchError
+
+__all__ = ["LaunchOptions", "node_commands", "uav_policy", "real_time_factor", "BAG_PATH",
+           "VIEWER_TRANSPORTS", "GRACE_S"]
+
+#: Seconds a node gets to exit after SIGINT (the recorder: to close its bag) before SIGKILL.
+GRACE_S = 10.0
+#: The recorder's parameter that names its bag folder.
+BAG_PATH = "bag_path"
+#: The Foxglove bridge's process takes the graph over UDP only, not Fast DDS's shared memory:
+#: shared-memory ports are numbered host-wide, and a process stopped or killed anywhere on the
+#: host (another graph's, a chaos trial's) can leave a port full, after which a best-effort
+#: reader on it gets nothing (eProsima/Fast-DDS#5469). Over UDP a viewer only loses what its
+#: socket buffer cannot hold. (A ``FASTDDS_BUILTIN_TRANSPORTS`` of the user's is kept.)
+VIEWER_TRANSPORTS = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+
+
+@dataclass
+class LaunchOptions:
+    """What ``unvail launch`` starts. ``None`` keeps the parameter file's value."""
+
+    config: Path
+    out: Path
+    runs: int | None = None
+    frames: int | None = None
+    seed: int | None = None
+    bag: Path | None = None
+    respawn: bool = False
+    domain_id: int | None = None
+    telemetry_period: int | None = None
+    policy: str | None = None
+    model: str | None = None
+    #: BS parameters passed through as ``-p name:=value`` (response_timeout, rejoin_timeout,
+    #: resume, discovery_timeout, ...).
+    bs_parameters: dict[str, str] = field(default_factory=dict)
+    install_base: Path | None = None
+    grace: float = GRACE_S
+    progress: bool = True
+    #: serve the graph to Foxglove on this port (``unvail.live.foxglove_bridge``); None: no
+    foxglove: int | None = None
+    #: the BS's ``real_time_factor``; None: ``WATCHED_REAL_TIME_FACTOR`` when a person watches
+    #: (``foxglove``) or flies (policy ``human``), else the parameter file's (0: flat out)
+    real_time_factor: float | None = None
+    #: the BS holds the graph before its first event until ``false`` on ``/bs/pause``
+    start_paused: bool = False
+
+
+
+def _ros_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
+                  executables: dict[str, Path]) -> dict[str, list[str]]:
+    """The command line of every node, keyed by node name (``ue_0`` .. , ``uav``, ``bs``,
+    ``recorder``): the executable, the parameter file, the overrides."""
+    common = ["--ros-args", "--params-file", str(options.config)]
+    for name, value in (("runs", options.runs), ("frames", options.frames),
+                        ("seed", options.seed)):
+        if value is not None:
+            common += ["-p", f"{name}:={value}"]
+    telemetry = ([] if options.telemetry_period is None
+                 else ["-p", f"telemetry_period:={options.telemetry_period}"])
+    commands: dict[str, list[str]] = {}
+    for i in range(scenario.ue_count):
+        commands[f"ue_{i}"] = [str(executables["ue_node"]), *common, "-p", f"ue_id:={i}",
+                               "-r", f"__node:=ue_{i}"]
+    # the UAV's own parameters for the node by name: a file's `uav:` section (config/paper.yaml
+    # has one) keeps its values over a `-p` for every node
+    uav = [str(executables["uav_node"]), *common, "-r", "__node:=uav"]
+    if options.telemetry_period is not None:
+        uav += ["-p", f"uav:telemetry_period:={options.telemetry_period}"]
+    if options.policy is not None:
+        uav += ["-p", f"uav:policy:={options.policy}"]
+    if options.model is not None:
+        uav += ["-p", f"uav:model_path:={options.model}"]
+    commands["uav"] = uav
+    bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
+          "-p", f"output_dir:={options.out}",
+          "-p", f"extra_subscribers:={1 if options.bag is not None else 0}"]
+    pace = real_time_factor(options)
+    if pace is not None:
+        bs += ["-p", f"real_time_factor:={pace}"]
+    if options.start_paused:
+        bs += ["-p", "start_paused:=true"]
+    for name, setting in options.bs_parameters.items():
+        bs += ["-p", f"{name}:={_ros_value(setting)}"]
+    commands["bs"] = bs
+    if options.bag is not None:
+        commands["recorder"] = [str(executables["recorder_node"]), *common,
+                                "-r", "__node:=recorder", "-p", f"recording:={options.bag}",
+                                "-p", f"{BAG_PATH}:={options.bag}"]
+        if uav_policy(options) == "human":   # the person's commands and who decided
+            commands["recorder"] += ["-p", "demonstration:=true"]
+    if options.foxglove is not None:   # a viewer: no scenario parameters
+        commands["foxglove"] = [str(executables["foxglove_node"]), "--ros-args",
+                                "-r", "__node:=foxglove", "-p", f"port:={options.foxglove}"]
+    return commands
+
+
+def uav_policy(options: LaunchOptions) -> str:
+    """The UAV's policy: ``--policy``, else the parameter file's, else ``expert``."""
+    if options.policy is not None:
+        return options.policy
+    policy = "expert"
+    for node, params in load_parameter_file(options.config).items():
+        if (node == "/**" or node_kind(node) == "uav") and "policy" in params:
+            policy = str(params["policy"])
+    return policy
+
+
+def real_time_factor(options: LaunchOptions) -> float | None:
+    """The BS's ``real_time_factor`` for the launch (``LaunchOptions.real_time_factor``);
+    ``None`` keeps the parameter file's."""
+    x = options.real_time_factor
+    if x is not None:
+        if not (math.isfinite(x) and x >= 0):
+            raise LaunchError(f"--real-time-factor {x:g} is invalid: allowed >= 0 (0: as fast "
+                              "as possible, 1: simulated seconds at wall speed, 10: ten times "
+                              "faster)")
+        return x
+    if options.foxglove is not None or uav_policy(options) == "human":
+        return WATCHED_REAL_TIME_FACTOR
+    return None
+
+
+def _with_parameter(command: list[str], name: str, value: object) -> list[str]:
+    """``command`` with the ROS parameter ``name`` set to ``value``: its (last) ``-p name:=``
+    argument replaced, or one appended."""
+    prefix = f"{name}:="
+    setting = f"{prefix}{_ros_value(value)}"
+    for i in range(len(command) - 1, 0, -1):
+        if command[i].startswith(prefix) and command[i - 1] in ("-p", "--param"):
+            return [*command[:i], setting, *command[i + 1:]]
+    return [*command, "-p", setting]
