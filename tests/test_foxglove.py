@@ -353,8 +353,8 @@ def test_unvail_launch_foxglove_flown_from_a_client(
     try:
         pids = launcher.pids()
         assert "foxglove" in pids
-        # (the bridge takes the graph over UDP: a viewer on a full shared-memory port gets
-        # nothing: unvail.system.node_commands.VIEWER_TRANSPORTS)
+        # (the bridge runs with UDPv4 as Fast DDS's builtin transports:
+        # unvail.system.node_commands.VIEWER_TRANSPORTS)
         environ = (Path("/proc") / str(pids["foxglove"]) / "environ").read_bytes()
         assert b"FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in environ.split(b"\0")
         launcher.wait_for(rf"Foxglove: open ws://127\.0\.0\.1:{port}.*watch and fly")

@@ -29,11 +29,14 @@ __all__ = ["LaunchOptions", "node_commands", "uav_policy", "real_time_factor", "
 GRACE_S = 10.0
 #: The recorder's parameter that names its bag folder.
 BAG_PATH = "bag_path"
-#: The Foxglove bridge's process takes the graph over UDP only, not Fast DDS's shared memory:
-#: shared-memory ports are numbered host-wide, and a process stopped or killed anywhere on the
-#: host (another graph's, a chaos trial's) can leave a port full, after which a best-effort
-#: reader on it gets nothing (eProsima/Fast-DDS#5469). Over UDP a viewer only loses what its
-#: socket buffer cannot hold. (A ``FASTDDS_BUILTIN_TRANSPORTS`` of the user's is kept.)
+#: The Foxglove bridge's process runs with Fast DDS's builtin transports set to UDPv4. Under a
+#: chaos run beside it (SIGSTOP and kill -9 of other graphs' processes: Fast DDS numbers its
+#: shared-memory ports host-wide, and a port a stopped or killed process held can stop
+#: delivering, eProsima/Fast-DDS#5469), the bridge's best-effort readers got nothing in 2 of 6
+#: launch tests with the default transports and in 0 of 10 with this. How much it avoids is not
+#: established: with LOCALHOST discovery rmw_fastrtps still maps one shared-memory segment and
+#: port in that process (8 segments without it). A ``FASTDDS_BUILTIN_TRANSPORTS`` of the
+#: user's is kept.
 VIEWER_TRANSPORTS = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
 
 
