@@ -4,8 +4,11 @@ second, the BS and the recorder on a third. Everything between them crosses the 
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
+import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,6 +26,67 @@ OVERRIDES = {"runs": 1, "frames": 2, "events_per_frame": 150, "seed": 11}
 
 def _exe(install: Path, pkg: str, name: str) -> str:
     return str(install / pkg / "lib" / pkg / name)
+
+
+class StderrLines:
+    """A process's stderr collected line by line (a thread), to wait for a line."""
+
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        self.proc, self.lines = proc, []   # type: ignore[var-annotated]
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for raw in self.proc.stderr:
+            self.lines.append(raw.decode(errors="replace").rstrip("\n"))
+
+    def wait_for(self, text: str, timeout: float = 120.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                if text in line:
+                    return line
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no line with {text!r}; the BS said:\n" +
+                             "\n".join(self.lines[-40:]))
+
+
+def _start_graph(bed: netns.Testbed, install: Path, ros_args: list[str], env: dict[str, str],
+                 out: Path, bag: Path | None, bs_extra: list[str] = ()  # type: ignore[assignment]
+                 ) -> tuple[subprocess.Popen[bytes], list[subprocess.Popen[bytes]]]:
+    """The UEs on host ``ues``, the UAV on ``uav``, the BS (and a recorder) on ``bs``; returns
+    the BS and the others."""
+    others = []
+    for i in range(5):
+        others.append(bed.popen("ues", [
+            _exe(install, "unvail_ue", "ue_node"), *ros_args, "-p", f"ue_id:={i}",
+            "-r", f"__node:=ue_{i}"], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+    others.append(bed.popen("uav", [
+        _exe(install, "unvail_uav", "uav_node"), *ros_args, "-r", "__node:=uav"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    if bag is not None:
+        others.append(bed.popen("bs", [
+            _exe(install, "unvail", "recorder_node"), *ros_args, "-r",
+            "__node:=recorder", "-p", f"bag_path:={bag}"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    bs = bed.popen("bs", [
+        _exe(install, "unvail_bs", "bs_node"), *ros_args, "-p", f"output_dir:={out}",
+        "-p", f"extra_subscribers:={1 if bag is not None else 0}",
+        "-p", "discovery_timeout:=90.0", *bs_extra], env=env, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE)
+    return bs, others
+
+
+def _direct_frames(params: str, overrides: dict[str, object], tmp: Path) -> bytes:
+    from unvail.runs.runner import run_scenario
+    from unvail_model import ExpertPolicy, scenario_from_file
+
+    run_scenario(scenario_from_file(params).replace(**overrides), engine="direct",
+                 policy=ExpertPolicy(), out_dir=tmp)
+    return (tmp / "frames.csv").read_bytes()
 
 
 def test_ues_uav_and_bs_on_three_hosts_give_the_direct_engines_bytes(
@@ -83,3 +147,50 @@ def test_ues_uav_and_bs_on_three_hosts_give_the_direct_engines_bytes(
     for name in ARRAY_FIELDS:
         assert np.array_equal(np.asarray(getattr(got, name)),
                               np.asarray(getattr(want, name))), name
+
+
+@pytest.mark.parametrize("cut_s, rejoin_timeout", [(3.0, 30.0), (None, 4.0)],
+                         ids=["back-in-time", "longer-than-rejoin_timeout"])
+def test_the_uav_host_cut_off_mid_run(
+        colcon_install: Path, colcon_env: Callable[..., dict[str, str]], repo_root: Path,
+        tmp_path: Path, cut_s: float | None, rejoin_timeout: float) -> None:
+    overrides = {"runs": 1, "frames": 4, "events_per_frame": 300, "seed": 12}
+    params = str(repo_root / "config" / "paper.yaml")
+    ros_args = ["--ros-args", "--params-file", params]
+    for k, v in overrides.items():
+        ros_args += ["-p", f"{k}:={v}"]
+    out = tmp_path / "out"
+    with netns.Testbed(["ues", "uav", "bs"]) as bed:
+        # GIVEN the graph on three hosts, paced (50x: 1200 events last at least 4 s, so the
+        # cut after the first frame lands mid-run)
+        bs, _others = _start_graph(bed, colcon_install, ros_args, colcon_env(), out, None, [
+            "-p", "real_time_factor:=50.0", "-p", f"rejoin_timeout:={rejoin_timeout}",
+            "-p", "response_timeout:=1.0"])
+        log = StderrLines(bs)
+        frames = out / "frames.csv"
+        deadline = time.monotonic() + 120
+        while not (frames.exists() and frames.read_text().count("\n") >= 2):
+            assert time.monotonic() < deadline and bs.poll() is None, "\n".join(log.lines)
+            time.sleep(0.02)
+        # WHEN the UAV's host is cut off
+        bed.cut("uav")
+        # THEN the BS notices, names the node, and holds the graph
+        line = log.wait_for("It holds the graph")
+        assert "the UAV" in line or "uav" in line
+        if cut_s is not None:
+            # WHEN the link is back within rejoin_timeout, THEN it re-runs the run and ends
+            # with the undisturbed bytes
+            deadline = time.monotonic() + cut_s
+            while time.monotonic() < deadline:   # the cut lasts cut_s (a duration, not a wait
+                time.sleep(0.05)                  # for an event: the fault being tested)
+            bed.restore("uav")
+            log.wait_for("re-running run 0 from its first event")
+            assert bs.wait(timeout=300) == 0, "\n".join(log.lines[-40:])
+            assert frames.read_bytes() == _direct_frames(params, overrides, tmp_path / "d")
+        else:
+            # WHEN it stays cut beyond rejoin_timeout, THEN the documented exit code and an
+            # honest summary.json naming the lost node
+            assert bs.wait(timeout=300) == 4, "\n".join(log.lines[-40:])
+            failure = json.loads((out / "summary.json").read_text())["failure"]
+            assert failure["reason"] == "node_lost" and "uav" in failure["node"]
+    assert netns.leftovers() == []
