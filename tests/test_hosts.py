@@ -53,31 +53,62 @@ class StderrLines:
                              "\n".join(self.lines[-40:]))
 
 
-def _start_graph(bed: netns.Testbed, install: Path, ros_args: list[str], env: dict[str, str],
-                 out: Path, bag: Path | None, bs_extra: list[str] = ()  # type: ignore[assignment]
-                 ) -> tuple[subprocess.Popen[bytes], list[subprocess.Popen[bytes]]]:
-    """The UEs on host ``ues``, the UAV on ``uav``, the BS (and a recorder) on ``bs``; returns
-    the BS and the others."""
-    others = []
-    for i in range(5):
-        others.append(bed.popen("ues", [
-            _exe(install, "unvail_ue", "ue_node"), *ros_args, "-p", f"ue_id:={i}",
-            "-r", f"__node:=ue_{i}"], env=env, stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL))
-    others.append(bed.popen("uav", [
-        _exe(install, "unvail_uav", "uav_node"), *ros_args, "-r", "__node:=uav"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    if bag is not None:
-        others.append(bed.popen("bs", [
-            _exe(install, "unvail", "recorder_node"), *ros_args, "-r",
-            "__node:=recorder", "-p", f"bag_path:={bag}"], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    bs = bed.popen("bs", [
-        _exe(install, "unvail_bs", "bs_node"), *ros_args, "-p", f"output_dir:={out}",
-        "-p", f"extra_subscribers:={1 if bag is not None else 0}",
-        "-p", "discovery_timeout:=90.0", *bs_extra], env=env, stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE)
-    return bs, others
+class Graph:
+    """The nodes on the testbed's hosts: the UEs on ``ue_host(i)``, the UAV on ``uav``, the BS
+    (and a recorder) on ``bs``. ``nodes``: name -> (host, argv, process)."""
+
+    def __init__(self, bed: netns.Testbed, install: Path, ros_args: list[str],
+                 env: dict[str, str], out: Path, bag: Path | None = None,
+                 bs_extra: tuple[str, ...] = (), ue_host: Callable[[int], str] = lambda i: "ues"
+                 ) -> None:
+        self.bed, self.env = bed, env
+        self.nodes: dict[str, tuple[str, list[str], subprocess.Popen[bytes]]] = {}
+        for i in range(5):
+            self.start(f"ue_{i}", ue_host(i), [
+                _exe(install, "unvail_ue", "ue_node"), *ros_args, "-p", f"ue_id:={i}",
+                "-r", f"__node:=ue_{i}"])
+        self.start("uav", "uav", [_exe(install, "unvail_uav", "uav_node"), *ros_args,
+                                  "-r", "__node:=uav"])
+        if bag is not None:
+            self.start("recorder", "bs", [
+                _exe(install, "unvail", "recorder_node"), *ros_args, "-r",
+                "__node:=recorder", "-p", f"bag_path:={bag}"])
+        self.bs = bed.popen("bs", [
+            _exe(install, "unvail_bs", "bs_node"), *ros_args, "-p", f"output_dir:={out}",
+            "-p", f"extra_subscribers:={1 if bag is not None else 0}",
+            "-p", "discovery_timeout:=90.0", *bs_extra], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE)
+        self.log = StderrLines(self.bs)
+
+    def start(self, name: str, host: str, argv: list[str]) -> None:
+        proc = self.bed.popen(host, argv, env=self.env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+        self.nodes[name] = (host, argv, proc)
+
+    def restart(self, name: str) -> None:
+        host, argv, _ = self.nodes[name]
+        self.start(name, host, argv)
+
+    def stop(self) -> None:
+        for _host, _argv, proc in self.nodes.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+
+
+def _frames_done(out: Path, bs: subprocess.Popen[bytes], log: StderrLines, n: int) -> None:
+    """Wait until frames.csv has ``n`` frames (an event of the run, with a deadline)."""
+    frames = out / "frames.csv"
+    deadline = time.monotonic() + 120
+    while not (frames.exists() and frames.read_text().count("\n") >= n + 1):
+        assert time.monotonic() < deadline and bs.poll() is None, "\n".join(log.lines)
+        time.sleep(0.02)
+
+
+def _for(seconds: float) -> None:
+    """A fault's duration (what is tested), not a wait for an event."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        time.sleep(0.05)
 
 
 def _direct_frames(params: str, overrides: dict[str, object], tmp: Path) -> bytes:
@@ -104,37 +135,19 @@ def test_ues_uav_and_bs_on_three_hosts_give_the_direct_engines_bytes(
     env = colcon_env()
     out, bag = tmp_path / "out", tmp_path / "bag"
     with netns.Testbed(["ues", "uav", "bs"]) as bed:
-        others = []
-        for i in range(5):
-            others.append(bed.popen("ues", [
-                _exe(colcon_install, "unvail_ue", "ue_node"), *ros_args, "-p", f"ue_id:={i}",
-                "-r", f"__node:=ue_{i}"], env=env, stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE))
-        others.append(bed.popen("uav", [
-            _exe(colcon_install, "unvail_uav", "uav_node"), *ros_args, "-r", "__node:=uav"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
-        recorder = bed.popen("bs", [
-            _exe(colcon_install, "unvail", "recorder_node"), *ros_args, "-r",
-            "__node:=recorder", "-p", f"bag_path:={bag}"], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        bs = bed.popen("bs", [
-            _exe(colcon_install, "unvail_bs", "bs_node"), *ros_args, "-p",
-            f"output_dir:={out}", "-p", "extra_subscribers:=1", "-p",
-            "discovery_timeout:=90.0"], env=env, stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE)
+        graph = Graph(bed, colcon_install, ros_args, env, out, bag)
         try:
-            code = bs.wait(timeout=300)
+            code = graph.bs.wait(timeout=300)
         except subprocess.TimeoutExpired:
             code = None
-        assert code == 0, (code, bs.stderr.read().decode()[-3000:] if bs.stderr else "")
+        assert code == 0, (code, "\n".join(graph.log.lines[-40:]))
         # AND no node talked through shared memory (/dev/shm is every namespace's): the
         # UAV maps no Fast DDS shared-memory file
-        maps = (Path("/proc") / str(others[-1].pid) / "maps").read_text()
+        maps = (Path("/proc") / str(graph.nodes["uav"][2].pid) / "maps").read_text()
         assert "/dev/shm/fastrtps" not in maps
         # the recorder closes its bag on SIGINT, the others stop
-        for p in [recorder, *others]:
-            p.send_signal(signal.SIGINT)
-        assert recorder.wait(timeout=60) in (0, 130)
+        graph.stop()
+        assert graph.nodes["recorder"][2].wait(timeout=60) in (0, 130)
     assert netns.leftovers() == []
     # THEN frames.csv is the direct engine's, byte for byte, and the bag converts to its
     # data set
@@ -163,15 +176,12 @@ def test_the_uav_host_cut_off_mid_run(
     with netns.Testbed(["ues", "uav", "bs"]) as bed:
         # GIVEN the graph on three hosts, paced (50x: 1200 events last at least 4 s, so the
         # cut after the first frame lands mid-run)
-        bs, _others = _start_graph(bed, colcon_install, ros_args, colcon_env(), out, None, [
+        graph = Graph(bed, colcon_install, ros_args, colcon_env(), out, bs_extra=(
             "-p", "real_time_factor:=50.0", "-p", f"rejoin_timeout:={rejoin_timeout}",
-            "-p", "response_timeout:=1.0"])
-        log = StderrLines(bs)
+            "-p", "response_timeout:=1.0"))
+        bs, log = graph.bs, graph.log
         frames = out / "frames.csv"
-        deadline = time.monotonic() + 120
-        while not (frames.exists() and frames.read_text().count("\n") >= 2):
-            assert time.monotonic() < deadline and bs.poll() is None, "\n".join(log.lines)
-            time.sleep(0.02)
+        _frames_done(out, bs, log, 1)
         # WHEN the UAV's host is cut off
         bed.cut("uav")
         # THEN the BS notices, names the node, and holds the graph
@@ -180,9 +190,7 @@ def test_the_uav_host_cut_off_mid_run(
         if cut_s is not None:
             # WHEN the link is back within rejoin_timeout, THEN it re-runs the run and ends
             # with the undisturbed bytes
-            deadline = time.monotonic() + cut_s
-            while time.monotonic() < deadline:   # the cut lasts cut_s (a duration, not a wait
-                time.sleep(0.05)                  # for an event: the fault being tested)
+            _for(cut_s)
             bed.restore("uav")
             log.wait_for("re-running run 0 from its first event")
             assert bs.wait(timeout=300) == 0, "\n".join(log.lines[-40:])
@@ -193,4 +201,37 @@ def test_the_uav_host_cut_off_mid_run(
             assert bs.wait(timeout=300) == 4, "\n".join(log.lines[-40:])
             failure = json.loads((out / "summary.json").read_text())["failure"]
             assert failure["reason"] == "node_lost" and "uav" in failure["node"]
+    assert netns.leftovers() == []
+
+
+def test_a_ue_host_cut_while_a_ue_on_another_host_is_killed(
+        colcon_install: Path, colcon_env: Callable[..., dict[str, str]], repo_root: Path,
+        tmp_path: Path) -> None:
+    overrides = {"runs": 1, "frames": 4, "events_per_frame": 300, "seed": 13}
+    params = str(repo_root / "config" / "paper.yaml")
+    ros_args = ["--ros-args", "--params-file", params]
+    for k, v in overrides.items():
+        ros_args += ["-p", f"{k}:={v}"]
+    out = tmp_path / "out"
+    with netns.Testbed(["ues_a", "ues_b", "uav", "bs"]) as bed:
+        # GIVEN UEs 0-2 on one host, UEs 3-4 on another (paced, as above)
+        graph = Graph(bed, colcon_install, ros_args, colcon_env(), out, bs_extra=(
+            "-p", "real_time_factor:=50.0", "-p", "response_timeout:=1.0"),
+            ue_host=lambda i: "ues_a" if i < 3 else "ues_b")
+        _frames_done(out, graph.bs, graph.log, 1)
+        # WHEN the first UE host is cut off and, on the other, UE 4 is killed
+        bed.cut("ues_a")
+        graph.nodes["ue_4"][2].send_signal(signal.SIGKILL)
+        graph.log.wait_for("It holds the graph")
+        # AND UE 4 is started again and the link comes back
+        graph.restart("ue_4")
+        _for(2.0)
+        bed.restore("ues_a")
+        # THEN the BS re-runs the run once every node is back, and ends with the undisturbed
+        # bytes
+        graph.log.wait_for("re-running run 0 from its first event")
+        assert graph.bs.wait(timeout=300) == 0, "\n".join(graph.log.lines[-40:])
+        assert (out / "frames.csv").read_bytes() == _direct_frames(params, overrides,
+                                                                   tmp_path / "d")
+        graph.stop()
     assert netns.leftovers() == []
