@@ -164,7 +164,7 @@ class FoxgloveBridge(GraphNode):
     def _make_listener(self, foxglove: Any) -> Any:
         bridge = self
 
-        class _Listener(foxglove.ServerListener):  # type: ignore[misc,name-defined]
+        class _Listener(foxglove.ServerListener):  # type: ignore[misc]
             def on_subscribe(self, client: Any, channel: Any) -> None:
                 with bridge._lock:
                     bridge._changes.append((channel.topic, 1))
