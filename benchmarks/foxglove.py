@@ -12,8 +12,10 @@ Each measurement is a child process that runs the paper scenario's graph in one 
   diagnostics), reading all of it: what a person watching with that layout costs;
 - ``watched``: the bridge with one client subscribed to every channel, reading all of it.
 
-The three alternate, ``--repeat`` times each; the table gives each one's median, range and
-ratio to ``none``. Target (issue 19): ``idle`` costs under 3 %. Always exits 0.
+The four alternate (the order reversed every other repeat), ``--repeat`` times each; the table
+gives each one's median, range, ratio of medians to ``none``, and the median of the per-repeat
+ratios to the ``none`` run of the same repeat (``pairs``: slow drift of the machine cancels).
+Target (issue 19): ``idle`` costs under 3 %. Always exits 0.
 """
 
 from __future__ import annotations
@@ -133,11 +135,13 @@ def main(argv: list[str] | None = None) -> int:
     base = statistics.median(got["none"])
     print(f"\nin-process graph, paper scenario, {a.frames} frames, {a.repeat} runs each, "
           "interleaved")
-    print(f"{'bridge':10s} {'median':>8s} {'(min-max)':>15s} {'/ none':>7s}")
+    print(f"{'bridge':10s} {'median':>8s} {'(min-max)':>15s} {'/ none':>7s} {'pairs':>7s}")
     for kind in kinds:
         m = statistics.median(got[kind])
         rng = f"{min(got[kind]):.0f}-{max(got[kind]):.0f}"
-        print(f"{kind:10s} {m:8.0f} {rng:>15s} {m / base:7.3f}")
+        # the median of each repeat's ratio to the `none` run beside it (drift cancels)
+        pairs = statistics.median(x / n for x, n in zip(got[kind], got["none"], strict=True))
+        print(f"{kind:10s} {m:8.0f} {rng:>15s} {m / base:7.3f} {pairs:7.3f}")
     return 0
 
 
