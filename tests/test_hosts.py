@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_processes import _exe
 
 from unvail.system import netns
 
@@ -24,8 +25,12 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow,
 OVERRIDES = {"runs": 1, "frames": 2, "events_per_frame": 150, "seed": 11}
 
 
-def _exe(install: Path, pkg: str, name: str) -> str:
-    return str(install / pkg / "lib" / pkg / name)
+def _ros_args(params: str, overrides: dict[str, object]) -> list[str]:
+    """The ``--ros-args`` of every node: the parameter file, then the overrides."""
+    args = ["--ros-args", "--params-file", params]
+    for k, v in overrides.items():
+        args += ["-p", f"{k}:={v}"]
+    return args
 
 
 class StderrLines:
@@ -129,9 +134,7 @@ def test_ues_uav_and_bs_on_three_hosts_give_the_direct_engines_bytes(
     from unvail_model.samples import ARRAY_FIELDS
 
     params = str(repo_root / "config" / "paper.yaml")
-    ros_args = ["--ros-args", "--params-file", params]
-    for k, v in OVERRIDES.items():
-        ros_args += ["-p", f"{k}:={v}"]
+    ros_args = _ros_args(params, OVERRIDES)
     env = colcon_env()
     out, bag = tmp_path / "out", tmp_path / "bag"
     with netns.Testbed(["ues", "uav", "bs"]) as bed:
@@ -169,9 +172,7 @@ def test_the_uav_host_cut_off_mid_run(
         tmp_path: Path, cut_s: float | None, rejoin_timeout: float) -> None:
     overrides = {"runs": 1, "frames": 4, "events_per_frame": 300, "seed": 12}
     params = str(repo_root / "config" / "paper.yaml")
-    ros_args = ["--ros-args", "--params-file", params]
-    for k, v in overrides.items():
-        ros_args += ["-p", f"{k}:={v}"]
+    ros_args = _ros_args(params, overrides)
     out = tmp_path / "out"
     with netns.Testbed(["ues", "uav", "bs"]) as bed:
         # GIVEN the graph on three hosts, paced (50x: 1200 events last at least 4 s, so the
@@ -209,9 +210,7 @@ def test_a_ue_host_cut_while_a_ue_on_another_host_is_killed(
         tmp_path: Path) -> None:
     overrides = {"runs": 1, "frames": 4, "events_per_frame": 300, "seed": 13}
     params = str(repo_root / "config" / "paper.yaml")
-    ros_args = ["--ros-args", "--params-file", params]
-    for k, v in overrides.items():
-        ros_args += ["-p", f"{k}:={v}"]
+    ros_args = _ros_args(params, overrides)
     out = tmp_path / "out"
     with netns.Testbed(["ues_a", "ues_b", "uav", "bs"]) as bed:
         # GIVEN UEs 0-2 on one host, UEs 3-4 on another (paced, as above)

@@ -51,6 +51,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from unvail_ros import topics
 from unvail_ros.graph_node import GraphNode
 from unvail_ros.qos import COMMAND_QOS
+from unvail_ros.topics import CLOCK, CLOCK_TYPE, msg_class
 
 __all__ = ["FoxgloveBridge", "DISCOVERY_S", "COMMANDS", "ENCODINGS", "ros2msg_schema",
            "clock_nanoseconds", "main"]
@@ -69,8 +70,6 @@ COMMANDS = {topics.UAV_COMMAND: topics.INT32, topics.UAV_AUTOPILOT: topics.BOOL,
             topics.BS_PAUSE: topics.BOOL, topics.BS_REAL_TIME_FACTOR: topics.FLOAT64}
 #: The message encodings a client may publish in.
 ENCODINGS = ("cdr", "json")
-CLOCK = "/clock"
-CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 
 
 def ros2msg_schema(type_name: str) -> bytes:
@@ -129,7 +128,7 @@ class FoxgloveBridge(GraphNode):
         self._changes: list[tuple[str, int]] = []   # (topic, +1 subscribe / -1 unsubscribe)
         self._lock = threading.Lock()
         # the command publishers, made here (the server's threads publish on them)
-        self._command_pubs = {topic: self.create_publisher(_msg_class(t), topic, COMMAND_QOS)
+        self._command_pubs = {topic: self.create_publisher(msg_class(t), topic, COMMAND_QOS)
                               for topic, t in COMMANDS.items()}
         # a client's accepted channels: (client id, channel id) -> (topic, encoding)
         self._inbound: dict[tuple[int, int], tuple[str, str]] = {}
@@ -148,7 +147,6 @@ class FoxgloveBridge(GraphNode):
         self.readers: dict[str, Any] = {}   # topic -> the ROS subscription, while watched
         self.clock_reader: Any = None       # /clock, while a client watches anything
         self.sim_time_ns: int | None = None  # the latest /clock: the server's time
-        self.times_sent = 0
         self._watchers: dict[str, int] = {}
         self._types: dict[str, Any] = {}
         self.skipped: dict[str, str] = {}   # topic -> why it is not forwarded
@@ -216,7 +214,7 @@ class FoxgloveBridge(GraphNode):
             self.dropped_messages += 1
             return False
         topic, encoding = inbound
-        cls = _msg_class(COMMANDS[topic])
+        cls = msg_class(COMMANDS[topic])
         try:
             msg = _decode(cls, bytes(data), encoding)
         except Exception as err:   # anything a client can send: bad JSON, short CDR, bad fields
@@ -262,7 +260,7 @@ class FoxgloveBridge(GraphNode):
         watching = any(self._watchers.values())
         if watching and self.clock_reader is None:
             self.clock_reader = self.create_subscription(
-                _msg_class(CLOCK_TYPE), CLOCK, self._on_clock, VIEWER_QOS, raw=True)
+                msg_class(CLOCK_TYPE), CLOCK, self._on_clock, VIEWER_QOS, raw=True)
         elif not watching and self.clock_reader is not None:
             self.destroy_subscription(self.clock_reader)
             self.clock_reader = None
@@ -283,7 +281,7 @@ class FoxgloveBridge(GraphNode):
             type_name = types[0]
             try:
                 schema = ros2msg_schema(type_name)
-                msg_class = _msg_class(type_name)
+                cls = msg_class(type_name)
             except Exception as err:  # a type this Python cannot load
                 self.skipped[topic] = f"type {type_name} unknown here ({err})"
                 self._log().warning(f"not forwarding {topic}: {self.skipped[topic]}")
@@ -292,14 +290,13 @@ class FoxgloveBridge(GraphNode):
                 topic, message_encoding="cdr",
                 schema=self._foxglove.Schema(name=type_name, encoding="ros2msg", data=schema))
             self.channels[topic] = channel
-            self._types[topic] = msg_class
+            self._types[topic] = cls
             new.append(topic)
         return new
 
     def _on_clock(self, data: bytes) -> None:
         ns = self.sim_time_ns = clock_nanoseconds(data)
         self.server.broadcast_time(ns)
-        self.times_sent += 1
         if self._watchers.get(CLOCK) and CLOCK in self.channels:
             self.channels[CLOCK].log(data, log_time=ns)
             self.forwarded += 1
@@ -333,12 +330,6 @@ def _decode(cls: Any, data: bytes, encoding: str) -> Any:
             raise ValueError(f"no field {name!r}")
         setattr(msg, name, value)   # the message's setter checks the type and range
     return msg
-
-
-def _msg_class(type_name: str) -> Any:
-    from unvail_ros.topics import msg_class
-
-    return msg_class(type_name)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -59,10 +59,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from unvail_model.config import (
-    ScenarioConfig,
-    scenario_from_file,
-)
+from unvail_model.config import ScenarioConfig, scenario_from_file
 from unvail_model.errors import UnvailError
 from unvail_model.signals import stop_signals
 
@@ -273,7 +270,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     for name, value in (("runs", options.runs), ("frames", options.frames)):
         if value is not None and value < 1:
             raise LaunchError(f"--{name} {value} is invalid: allowed >= 1")
-    real_time_factor(options)   # an invalid --real-time-factor is refused before any node
+    pace = real_time_factor(options)   # an invalid --real-time-factor: refused before any node
     domain_id, domain_from = choose_domain_id(options.domain_id, os.environ)
     executables, env = _executables(options, say)
     env = {**env, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -316,7 +313,6 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
             if options.foxglove is not None:
                 say(f"Foxglove: open ws://127.0.0.1:{options.foxglove} (docs/viewers.md); "
                     "anyone who reaches the port can watch and fly")
-            pace = real_time_factor(options)
             if pace:
                 why = "" if options.real_time_factor is not None else \
                     " for a person watching (--real-time-factor 0: as fast as it goes)"

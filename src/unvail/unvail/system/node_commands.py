@@ -70,7 +70,6 @@ class LaunchOptions:
     start_paused: bool = False
 
 
-
 def _ros_value(value: object) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -105,7 +104,8 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
           "-p", f"output_dir:={options.out}",
           "-p", f"extra_subscribers:={1 if options.bag is not None else 0}"]
-    pace = real_time_factor(options)
+    policy = uav_policy(options)   # the parameter file read once
+    pace = _pace(options, policy)
     if pace is not None:
         bs += ["-p", f"real_time_factor:={pace}"]
     if options.start_paused:
@@ -117,7 +117,7 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
         commands["recorder"] = [str(executables["recorder_node"]), *common,
                                 "-r", "__node:=recorder", "-p", f"recording:={options.bag}",
                                 "-p", f"{BAG_PATH}:={options.bag}"]
-        if uav_policy(options) == "human":   # the person's commands and who decided
+        if policy == "human":   # the person's commands and who decided
             commands["recorder"] += ["-p", "demonstration:=true"]
     if options.foxglove is not None:   # a viewer: no scenario parameters
         commands["foxglove"] = [str(executables["foxglove_node"]), "--ros-args",
@@ -139,6 +139,10 @@ def uav_policy(options: LaunchOptions) -> str:
 def real_time_factor(options: LaunchOptions) -> float | None:
     """The BS's ``real_time_factor`` for the launch (``LaunchOptions.real_time_factor``);
     ``None`` keeps the parameter file's."""
+    return _pace(options, uav_policy(options))
+
+
+def _pace(options: LaunchOptions, policy: str) -> float | None:
     x = options.real_time_factor
     if x is not None:
         if not (math.isfinite(x) and x >= 0):
@@ -146,7 +150,7 @@ def real_time_factor(options: LaunchOptions) -> float | None:
                               "as possible, 1: simulated seconds at wall speed, 10: ten times "
                               "faster)")
         return x
-    if options.foxglove is not None or uav_policy(options) == "human":
+    if options.foxglove is not None or policy == "human":
         return WATCHED_REAL_TIME_FACTOR
     return None
 
