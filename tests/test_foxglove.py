@@ -405,6 +405,24 @@ def test_unvail_launch_foxglove_flown_from_a_client(
         # 200 events last at least 1.7 s)
         _wait("X2 records at the client", lambda: bool(client.data.get(1)), timeout=60,  # type: ignore[union-attr]
               client=client)
+        # (and the go and the command again, every 0.2 s, until the launch ends: a reader
+        # that matches the bridge's writers late, the recorder under load, still gets them)
+        last = [0.0]
+
+        def ended() -> bool:
+            import websocket
+
+            if launcher.proc.poll() is not None:
+                return True
+            if time.monotonic() - last[0] > 0.2:
+                last[0] = time.monotonic()
+                try:
+                    client.publish(1, b"\x00\x01\x00\x00" + struct.pack("<i", 3))  # type: ignore[union-attr]
+                    client.publish(3, b'{"data": false}')  # type: ignore[union-attr]
+                except (websocket.WebSocketConnectionClosedException, OSError):
+                    pass   # the bridge closed: the run is over and the launch is ending
+            return False
+        _wait("the launch to end", ended, timeout=120)
         # THEN the run completes, every node (the bridge too) ends, and the bag has the
         # person's commands and decisions: every event served UE 3 (the command came first)
         assert launcher.finish(timeout=120) == 0, launcher.output()

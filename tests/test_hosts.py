@@ -234,3 +234,115 @@ def test_a_ue_host_cut_while_a_ue_on_another_host_is_killed(
                                                                    tmp_path / "d")
         graph.stop()
     assert netns.leftovers() == []
+
+
+class HostLaunch:
+    """``unvail launch --nodes ...`` on one of the testbed's hosts, its output line by line."""
+
+    def __init__(self, bed: netns.Testbed, host: str, args: list[str], install: Path,
+                 domain_id: int, seed: int) -> None:
+        import os
+        import sys
+
+        env = dict(os.environ)
+        env.pop("ROS_DOMAIN_ID", None)   # the hosts share the one given as --domain-id
+        self.proc = bed.popen(host, [
+            sys.executable, "-m", "unvail.cli", "launch", *args, "--seed", str(seed),
+            "--domain-id", str(domain_id), "--install-base", str(install), "--grace", "10"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            self.lines.append(raw.decode(errors="replace").rstrip("\n"))
+
+    def wait(self, timeout: float = 300.0) -> int:
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("the launch did not end:\n" + "\n".join(self.lines)) from None
+
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+
+def test_two_hosts_each_with_unvail_launch_give_the_direct_engines_bytes(
+        colcon_install: Path, ros_domain_id: int, tmp_path: Path) -> None:
+    from unvail.data.convert import samples_from_bags
+    from unvail.runs.runner import run_scenario
+    from unvail.runs.scenarios import default_config
+    from unvail_model import ExpertPolicy, scenario_from_file
+    from unvail_model.samples import ARRAY_FIELDS
+
+    out_a, out_b, bag = tmp_path / "a", tmp_path / "b", tmp_path / "bag"
+    common = ["--runs", "1", "--frames", "2"]
+    with netns.Testbed(["uav", "pc"]) as bed:
+        # GIVEN the UAV's host: `unvail launch --nodes uav`, started first
+        a = HostLaunch(bed, "uav", ["--nodes", "uav", "--out", str(out_a), *common],
+                       colcon_install, ros_domain_id, 11)
+        # AND the PC: the UEs, the BS and the recorder
+        b = HostLaunch(bed, "pc", ["--nodes", "ues,bs", "--bag", str(bag), "--out",
+                                   str(out_b), *common], colcon_install, ros_domain_id, 11)
+        # THEN both end with the BS's exit code 0
+        assert b.wait() == 0, b.text()
+        assert a.wait() == 0, a.text()
+    assert netns.leftovers() == []
+    # AND each host said what it started and what it expects elsewhere, on SUBNET discovery
+    # (the testbed's environment: netns.UDP_ONLY)
+    assert "launched 1 node processes" in a.text() and "uav pid" in a.text()
+    assert "SUBNET discovery (the environment's)" in a.text()
+    assert "expected on other hosts" in a.text() and "ue_0, ue_1, ue_2, ue_3, ue_4, bs" in \
+        a.text()
+    assert "bs is on the domain" in a.text()
+    assert "the BS ended the session with exit code 0" in a.text()
+    assert "expected on other hosts" in b.text() and ": uav; the BS waits" in b.text()
+    assert "ue_0 pid" in b.text() and "recorder pid" in b.text() and "uav pid" not in b.text()
+    # AND frames.csv is the direct engine's, byte for byte; the bag converts to its data set
+    scenario = scenario_from_file(default_config()).replace(runs=1, frames=2, seed=11)
+    direct = tmp_path / "direct"
+    run_scenario(scenario, engine="direct", policy=ExpertPolicy(), out_dir=direct,
+                 bag=direct / "bag")
+    assert (out_b / "frames.csv").read_bytes() == (direct / "frames.csv").read_bytes()
+    assert not (out_a / "frames.csv").exists()
+    got, want = samples_from_bags([bag]), samples_from_bags([direct / "bag"])
+    for name in ARRAY_FIELDS:
+        assert np.array_equal(np.asarray(getattr(got, name)),
+                              np.asarray(getattr(want, name))), name
+
+
+def test_a_host_without_the_bs_ends_with_the_bs_exit_code_or_on_ctrl_c(
+        colcon_install: Path, ros_domain_id: int, tmp_path: Path) -> None:
+    import re
+
+    with netns.Testbed(["ues", "pc", "uav"]) as bed:
+        # GIVEN UE 4 on one host and UEs 0-3 with the BS on another, and no UAV anywhere:
+        # the BS never gets its graph
+        a = HostLaunch(bed, "ues", ["--nodes", "ue_4", "--out", str(tmp_path / "a")],
+                       colcon_install, ros_domain_id, 3)
+        b = HostLaunch(bed, "pc", ["--nodes", "ue_0,ue_1,ue_2,ue_3,bs", "--discovery-timeout",
+                                   "8", "--out", str(tmp_path / "b")], colcon_install,
+                       ros_domain_id, 3)
+        # THEN the BS exits 3 (the graph never became ready), and so does the UE's host, with
+        # the BS's code
+        assert b.wait() == 3, b.text()
+        assert a.wait() == 3, a.text()
+        assert "the BS ended the session with exit code 3" in a.text()
+        assert "this host's nodes stopped" in a.text() and "with exit code 3" in a.text()
+        # GIVEN a host that starts the UAV, and no BS on the domain now
+        c = HostLaunch(bed, "uav", ["--nodes", "uav", "--out", str(tmp_path / "c")],
+                       colcon_install, ros_domain_id, 3)
+        deadline = time.monotonic() + 120
+        while not any("uav pid" in line for line in c.lines):
+            assert time.monotonic() < deadline and c.proc.poll() is None, c.text()
+            time.sleep(0.05)
+        pid = int(re.search(r"uav pid (\d+)", c.text()).group(1))   # type: ignore[union-attr]
+        # WHEN it gets Ctrl-C (SIGINT)
+        c.proc.send_signal(signal.SIGINT)
+        # THEN it stops its node and exits 130
+        assert c.wait() == 130, c.text()
+        assert "stopping this host's nodes" in c.text()
+        assert not Path(f"/proc/{pid}").exists() or \
+            Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+    assert netns.leftovers() == []

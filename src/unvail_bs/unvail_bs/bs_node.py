@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
@@ -55,7 +56,7 @@ from .faults import EXIT_INCONSISTENT, EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatc
 from .matching import ReadyWait, missing_matches
 from .parameters import declare_bs_parameters
 from .recording import RecorderConfirmation
-from .session import ask_policy, restore, session_record
+from .session import SessionEnd, ask_policy, restore, session_record
 
 __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
            "EXIT_INCONSISTENT"]
@@ -121,6 +122,7 @@ class BsNode(GraphNode):
         self.x2_pub = self.create_publisher(fma, topics.X2, PROTOCOL_QOS)
         self.fm_pub = self.create_publisher(fma, topics.FRAME_METRICS, TELEMETRY_QOS)
         self.clock_out = ClockOut(self.clock_pub, always=bool(self.extra_subscribers))
+        self.session_end = SessionEnd(self)   # for the hosts without a BS
         self._send_poll = [raw_publish(p) for p in self.poll_pubs]
         self._send_x2 = raw_publish(self.x2_pub)
         self._init_scene()
@@ -222,8 +224,6 @@ class BsNode(GraphNode):
     def _begin(self) -> None:
         self.started_at = time.perf_counter()
         if self.output_dir:
-            from pathlib import Path
-
             path = Path(self.output_dir) / "frames.csv"
             if self.resume:
                 self._writer = FramesWriter(path, rows=self._restore(Path(self.output_dir)))
@@ -547,13 +547,12 @@ class BsNode(GraphNode):
             self._writer.close()
         if self.output_dir:
             self._write_summary()
+        self.session_end.announce(self.exit_code)
         self.done.set_result(self.exit_code)
 
     def _write_summary(self) -> None:
         """``summary.json`` (``unvail_model.summary``): after every finished run and at the
         end, so that it always says what ``frames.csv`` holds."""
-        from pathlib import Path
-
         assert self.output_dir is not None
         final = self.finished_at is not None
         completed = (final and self.failure is None and not self.stop_requested and

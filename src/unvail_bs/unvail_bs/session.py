@@ -1,6 +1,7 @@
 """What a BS keeps of its session on disk and asks of the graph: a resumed BS's finished runs
 and the attempt its predecessor had begun (``summary.json``, ``frames.csv``), and the UAV's
-policy name for the summary. ROS-free but for the parameter client."""
+policy name for the summary, and the session's end announced to the other hosts
+(``SessionEnd``). ROS-free but for the parameter client and that publisher."""
 
 from __future__ import annotations
 
@@ -14,7 +15,13 @@ from unvail_model.metrics import FrameMetrics
 from unvail_model.output import frame_from_row, read_frames_csv
 from unvail_model.summary import RunStatus, read_summary
 
-__all__ = ["Restored", "restore", "ask_policy", "session_record"]
+__all__ = ["Restored", "restore", "ask_policy", "session_record", "SessionEnd",
+           "SESSION_END_ACK_S"]
+
+#: Wall seconds at most that the BS waits, when it ends, for every reader of
+#: ``/bs/session_end`` to acknowledge it (liveness only: a reader cut off is not waited for
+#: longer; its host's nodes are then stopped by hand).
+SESSION_END_ACK_S = 3.0
 
 
 @dataclass
@@ -107,3 +114,35 @@ def ask_policy(node: Any, topic: str, on_name: Any) -> Any:
             pass
     future.add_done_callback(done)
     return client
+
+
+class SessionEnd:
+    """``/bs/session_end`` (``unvail_ros.topics.SESSION_END``): created with the BS, so that the
+    readers of other hosts are matched long before the end; ``announce(code)`` publishes the
+    exit code once and waits until every matched reader has it (``SESSION_END_ACK_S`` at
+    most)."""
+
+    def __init__(self, node: Any) -> None:
+        from std_msgs.msg import Int32
+
+        from unvail_ros import topics
+        from unvail_ros.qos import SESSION_END_QOS
+
+        self._node, self._msg = node, Int32
+        self._pub = node.create_publisher(Int32, topics.SESSION_END, SESSION_END_QOS)
+        self.announced: int | None = None
+
+    def announce(self, code: int) -> None:
+        if self.announced is not None:
+            return
+        self.announced = code
+        self._pub.publish(self._msg(data=int(code)))
+        readers = self._pub.get_subscription_count()
+        if readers:
+            from rclpy.duration import Duration
+
+            if not self._pub.wait_for_all_acked(Duration(seconds=SESSION_END_ACK_S)):
+                self._node.get_logger().warning(
+                    f"not every reader of /bs/session_end ({readers}) acknowledged the end "
+                    f"within {SESSION_END_ACK_S:g} s: stop the nodes of a host that is cut off "
+                    "by hand (Ctrl-C)")

@@ -25,7 +25,8 @@ from rclpy.qos import (
 )
 
 __all__ = ["PROTOCOL_QOS", "TELEMETRY_QOS", "CLOCK_QOS", "RECORDER_QOS", "LIVELINESS_LEASE_S",
-           "LIVELINESS_QOS", "PROGRESS_QOS", "COMMAND_QOS"]
+           "LIVELINESS_QOS", "PROGRESS_QOS", "COMMAND_QOS",
+           "SESSION_END_QOS"]
 
 #: Wall seconds after a node's last heartbeat (``unvail_ros.alive``) that it counts as lost.
 LIVELINESS_LEASE_S = 2.0
@@ -58,3 +59,8 @@ PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 #: and Foxglove's Publish panel offer by default. The teleop, the Foxglove bridge and their
 #: subscribers (the UAV, the BS's pacer) all use it.
 COMMAND_QOS = QoSProfile(depth=10)
+#: ``/bs/session_end``: reliable and volatile, depth 1. The BS waits (``SESSION_END_ACK_S``
+#: at most) until every matched reader acknowledged it before it exits.
+SESSION_END_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)

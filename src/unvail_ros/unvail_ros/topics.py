@@ -27,6 +27,7 @@ __all__ = [
     "X2",
     "RELAY",
     "RECORDER_PROGRESS",
+    "SESSION_END",
     "PROGRESS_FIELDS",
     "FRAME_METRICS",
     "UAV_POSE",
@@ -90,6 +91,12 @@ RECORDER_ALIVE = "/recorder/alive"
 RECORDER_PROGRESS = "/recorder/progress"
 PROGRESS_FIELDS = ("run", "attempt", "x2_recorded", "relay_recorded", "gap")
 EMPTY = "std_msgs/msg/Empty"
+#: ``std_msgs/Int32``, once, when the BS ends its session: its exit code (0 every run ran, 3
+#: the graph never became ready, 4 a node lost, 5 inconsistent, 130 stopped). A host that runs
+#: no BS (``unvail launch --nodes``) ends its nodes on it (``unvail.system.session_watch``).
+#: Reliable and volatile (``SESSION_END_QOS``): a reader of a later session on the same
+#: domain never gets an earlier session's end.
+SESSION_END = "/bs/session_end"
 
 
 def ue_alive_topic(ue: int) -> str:

@@ -37,6 +37,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the nodes (default: the environment's ROS_DOMAIN_ID "
                         "if set, else one no process here uses)")
+    p.add_argument("--nodes", default=None, metavar="NAMES",
+                   help="start only these nodes here, comma-separated: ue_0.. (ues: every "
+                        "UE), uav, bs, recorder; the others run on other hosts on the same "
+                        "domain (docs/hosts.md). Needs --domain-id or ROS_DOMAIN_ID")
+    p.add_argument("--recorder-elsewhere", action="store_true",
+                   help="with --nodes ...,bs: a recorder records the graph on another host "
+                        "(the BS waits for it and ends a run only once it holds all of it)")
+    p.add_argument("--discovery-range", default=None, metavar="RANGE",
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes: localhost, subnet, off, "
+                        "system_default (default: the environment's, else localhost for the "
+                        "whole graph and subnet with --nodes)")
+    p.add_argument("--static-peers", default=None, metavar="ADDRS",
+                   help="ROS_STATIC_PEERS of the nodes: the other hosts' addresses, "
+                        "comma-separated (default: the environment's)")
     p.add_argument("--policy", default=None, help="the UAV's policy (default: config)")
     p.add_argument("--model", default=None, help="checkpoint folder for --policy bc or rl")
     p.add_argument("--telemetry-period", type=int, default=None,
@@ -75,6 +89,9 @@ def run(args: argparse.Namespace) -> int:
         foxglove=args.foxglove, real_time_factor=args.real_time_factor,
         start_paused=args.start_paused,
         domain_id=args.domain_id, telemetry_period=args.telemetry_period, policy=args.policy,
-        model=args.model, bs_parameters=bs, install_base=args.install_base, grace=args.grace,
+        model=args.model, bs_parameters=bs,
+        nodes=None if args.nodes is None else tuple(args.nodes.split(",")),
+        recorder_elsewhere=args.recorder_elsewhere, discovery_range=args.discovery_range,
+        static_peers=args.static_peers, install_base=args.install_base, grace=args.grace,
         progress=not args.quiet)
     return launch(options).exit_code

@@ -18,8 +18,8 @@ from pathlib import Path
 from .errors import LaunchError
 
 __all__ = [
-    "choose_domain_id", "free_domain_id", "domain_in_use", "shm_files", "shm_files_of",
-    "shm_leftovers", "clean_shm", "ShmCleanup",
+    "choose_domain_id", "choose_discovery", "DISCOVERY_RANGES", "free_domain_id",
+    "domain_in_use", "shm_files", "shm_files_of", "shm_leftovers", "clean_shm", "ShmCleanup",
 ]
 
 #: Fast DDS: ports of domain d are 7400 + 250 d + offset, offset < 250 (RTPS well-known ports).
@@ -66,6 +66,46 @@ def choose_domain_id(asked: int | None, environ: Mapping[str, str]) -> tuple[int
                               "--domain-id")
         return value, "ROS_DOMAIN_ID of the environment"
     return free_domain_id(), "a domain no process on this host uses"
+
+
+#: The values of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (REP 2019 / ROS 2 Iron and later).
+DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
+
+
+def choose_discovery(asked_range: str | None, asked_peers: str | None,
+                     environ: Mapping[str, str], *, whole_graph: bool
+                     ) -> tuple[dict[str, str | None], str]:
+    """The nodes' discovery settings and a phrase saying what they are: a mapping of
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and ``ROS_STATIC_PEERS`` to their values (None: unset).
+
+    The range: ``--discovery-range``, else the environment's, else ``LOCALHOST`` for the
+    whole graph on this host (isolated from every other host) and ``SUBNET`` for part of it
+    (the other hosts must be found). The static peers: ``--static-peers``, else the
+    environment's, except with the whole graph's default LOCALHOST (which they would break)."""
+    source = "--discovery-range"
+    value = asked_range
+    if value is None:
+        value, source = environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip() or None, \
+            "the environment's"
+    if value is None:
+        value, source = ("LOCALHOST", "the whole graph here") if whole_graph else \
+            ("SUBNET", "part of the graph here")
+    value = value.upper()
+    if value not in DISCOVERY_RANGES:
+        where = "--discovery-range" if asked_range is not None else \
+            "ROS_AUTOMATIC_DISCOVERY_RANGE in the environment"
+        raise LaunchError(f"{where} {value!r} is invalid: allowed "
+                          f"{', '.join(r.lower() for r in DISCOVERY_RANGES)}")
+    peers = asked_peers
+    if peers is None and source != "the whole graph here":
+        peers = environ.get("ROS_STATIC_PEERS", "").strip() or None
+    if peers is not None:
+        peers = ";".join(p.strip() for p in peers.replace(",", ";").split(";") if p.strip())
+        if not peers:
+            raise LaunchError("--static-peers names no address: give the other hosts' "
+                              "addresses, for example --static-peers 192.168.1.20,192.168.1.21")
+    phrase = f"{value} discovery ({source})" + (f", static peers {peers}" if peers else "")
+    return {"ROS_AUTOMATIC_DISCOVERY_RANGE": value, "ROS_STATIC_PEERS": peers}, phrase
 
 
 def free_domain_id(rng: random.Random | None = None) -> int:

@@ -47,14 +47,11 @@ printed.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import os
 import signal
-import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,17 +61,23 @@ from unvail_model.errors import UnvailError
 from unvail_model.signals import stop_signals
 
 from .colcon import cached_install, executable, find_sourced, install_env
-from .dds import choose_domain_id, clean_shm, shm_files
+from .dds import choose_discovery, choose_domain_id, clean_shm, shm_files
 from .errors import LaunchError
 from .node_commands import (
     BAG_PATH,
     VIEWER_TRANSPORTS,
     LaunchOptions,
     _with_parameter,
+    check_split,
+    expand_nodes,
+    graph_node_names,
     node_commands,
+    nodes_here,
     real_time_factor,
 )
+from .processes import POLL_S, LogLines, NodeProcess, describe_code, stop_nodes
 from .progress import FramesFollower, frame_line
+from .session_watch import ENDED, GONE, SEEN
 
 __all__ = [
     "LaunchError",
@@ -85,14 +88,12 @@ __all__ = [
     "node_commands",
 ]
 
-_POLL_S = 0.05
 #: The BS's exit code for a graph that never became ready (``unvail_bs.faults``).
 EXIT_NOT_READY = 3
 #: A node that dies this soon after its start, ``RESPAWN_LIMIT`` times in a row, is not
 #: restarted again (it fails on its own: a bad parameter, an existing bag path).
 QUICK_DEATH_S = 5.0
 RESPAWN_LIMIT = 3
-_LOG_TAIL_LINES = 25
 
 
 @dataclass
@@ -114,113 +115,6 @@ class LaunchResult:
     pids: dict[str, int] = field(default_factory=dict)
     #: set when a node failed before the graph started (2: its parameters; 3: otherwise)
     early_failure: int | None = None
-
-
-# -- isolation ------------------------------------------------------------------------------------
-
-def _pdeathsig() -> Callable[[], None] | None:
-    """A ``preexec_fn`` that asks the kernel to SIGTERM the child when the launcher dies."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-    except OSError:
-        return None
-    prctl = libc.prctl
-
-    def preexec() -> None:
-        prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
-
-    return preexec
-
-
-class NodeProcess:
-    """One node's OS process (the leader of its own process group), its log and restarts."""
-
-    def __init__(self, name: str, command: list[str], env: dict[str, str], log: Path) -> None:
-        self.name, self.command, self.env, self.log = name, command, env, log
-        self.popen: subprocess.Popen[bytes] | None = None
-        self.starts = 0
-        self.stopping = False
-        self.started_at = 0.0
-        self.quick_deaths = 0  # deaths in a row within QUICK_DEATH_S of a start
-
-    def start(self) -> int:
-        self.log.parent.mkdir(parents=True, exist_ok=True)
-        with self.log.open("ab") as out:
-            if self.starts:
-                out.write(f"\n--- restarted by unvail launch ({self.starts}) ---\n".encode())
-                out.flush()
-            self.popen = subprocess.Popen(
-                self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=out,
-                stderr=subprocess.STDOUT, process_group=0, preexec_fn=_pdeathsig())
-        self.starts += 1
-        self.stopping = False
-        self.started_at = time.monotonic()
-        return self.popen.pid
-
-    @property
-    def pid(self) -> int:
-        assert self.popen is not None
-        return self.popen.pid
-
-    def poll(self) -> int | None:
-        return None if self.popen is None else self.popen.poll()
-
-    def signal(self, sig: int) -> None:
-        """Send ``sig`` to the node's process group (nothing if it is gone)."""
-        if self.popen is None:
-            return
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.popen.pid, sig)
-
-    def group_alive(self) -> bool:
-        if self.popen is None:
-            return False
-        try:
-            os.killpg(self.popen.pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-
-    def tail(self, lines: int = _LOG_TAIL_LINES) -> str:
-        try:
-            text = self.log.read_text(errors="replace").splitlines()
-        except OSError:
-            return ""
-        return "\n".join(f"  {line}" for line in text[-lines:])
-
-
-def describe_code(code: int | None) -> str:
-    if code is None:
-        return "running"
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit code {code}"
-
-
-def _stop(nodes: Sequence[NodeProcess], grace: float, sig: int = signal.SIGINT) -> None:
-    """Send ``sig`` to ``nodes`` and wait up to ``grace`` s for their groups to end; SIGKILL
-    what is left."""
-    for n in nodes:
-        if n.poll() is None:
-            n.stopping = True
-            n.signal(sig)
-    deadline = time.monotonic() + grace
-    while time.monotonic() < deadline and any(n.poll() is None for n in nodes):
-        time.sleep(_POLL_S)
-    for n in nodes:
-        if n.poll() is None or n.group_alive():
-            n.signal(signal.SIGKILL)
-    for n in nodes:
-        if n.popen is not None:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                n.popen.wait(timeout=grace)
 
 
 # -- the launcher ---------------------------------------------------------------------------------
@@ -270,15 +164,29 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     for name, value in (("runs", options.runs), ("frames", options.frames)):
         if value is not None and value < 1:
             raise LaunchError(f"--{name} {value} is invalid: allowed >= 1")
+    if options.nodes is not None:
+        options.nodes = expand_nodes(options.nodes, scenario.ue_count)
+    check_split(options)
+    here = nodes_here(options)
     pace = real_time_factor(options)   # an invalid --real-time-factor: refused before any node
+    if here is not None and options.domain_id is None and \
+            not os.environ.get("ROS_DOMAIN_ID", "").strip():
+        raise LaunchError("--nodes: the hosts must share a ROS domain; give the same "
+                          "--domain-id N on every host (or set ROS_DOMAIN_ID)")
     domain_id, domain_from = choose_domain_id(options.domain_id, os.environ)
+    discovery, discovery_phrase = choose_discovery(
+        options.discovery_range, options.static_peers, os.environ, whole_graph=here is None)
     executables, env = _executables(options, say)
-    env = {**env, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-           "PYTHONUNBUFFERED": "1"}
-    env.pop("ROS_STATIC_PEERS", None)
+    env = {**env, "ROS_DOMAIN_ID": str(domain_id), "PYTHONUNBUFFERED": "1"}
+    for key, setting in discovery.items():
+        if setting is None:
+            env.pop(key, None)
+        else:
+            env[key] = setting
     options.out.mkdir(parents=True, exist_ok=True)
     frames_csv = options.out / "frames.csv"
-    if frames_csv.exists() and "resume" not in options.bs_parameters:
+    if frames_csv.exists() and "resume" not in options.bs_parameters and \
+            (here is None or "bs" in here):
         frames_csv.unlink()  # a stale file would be shown as progress until the BS replaces it
     logs = options.out / "logs"
     commands = node_commands(options, scenario, executables)
@@ -286,8 +194,13 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     nodes = {name: NodeProcess(name, cmd, viewer_env if name == "foxglove" else env,
                                logs / f"{name}.log")
              for name, cmd in commands.items()}
-    bs = nodes["bs"]
+    bs = nodes.get("bs")
     others = [n for n in nodes.values() if n.name not in ("bs", "recorder")]
+    elsewhere = [] if here is None else [
+        n for n in graph_node_names(scenario.ue_count) if n not in here]
+    watcher = None if bs is not None else NodeProcess(
+        "session", [sys.executable, "-m", "unvail.system.session_watch",
+                    "--expect", ",".join(elsewhere)], env, logs / "session.log")
     recorder = nodes.get("recorder")
     result = LaunchResult(exit_code=0, bs_code=None, domain_id=domain_id)
     if options.bag is not None:
@@ -304,55 +217,68 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     handled = 0
     with stop_signals(on_signal):
         try:
-            for n in [*others, *([recorder] if recorder else []), bs]:
+            if watcher is not None:   # first: it must be matched when the BS ends
+                watcher.start()
+            for n in [*others, *([recorder] if recorder else []), *([bs] if bs else [])]:
                 result.pids[n.name] = n.start()
             say(f"launched {len(nodes)} node processes on ROS_DOMAIN_ID={domain_id} "
-                f"({domain_from}; LOCALHOST discovery): " + ", ".join(f"{k} pid {v}"
+                f"({domain_from}; {discovery_phrase}): " + ", ".join(f"{k} pid {v}"
                                                        for k, v in result.pids.items()))
-            say(f"logs in {logs}; frames in {frames_csv}")
-            if options.foxglove is not None:
-                say(f"Foxglove: open ws://127.0.0.1:{options.foxglove} (docs/viewers.md); "
-                    "anyone who reaches the port can watch and fly")
-            if pace:
-                why = "" if options.real_time_factor is not None else \
-                    " for a person watching (--real-time-factor 0: as fast as it goes)"
-                say(f"paced at real_time_factor {pace:g}{why}")
-            if options.start_paused:
-                say("paused before the first event: publish false on /bs/pause to start "
-                    "(Foxglove's Publish panel, or ros2 topic pub --once /bs/pause "
-                    "std_msgs/msg/Bool '{data: false}')")
-            while True:
-                if bs.poll() is not None and not _respawn_bs(bs, options, result, say):
-                    break
-                if len(signals) > handled:
-                    handled = _escalate(len(signals), handled, bs, nodes, say)
-                    result.interrupted = True
+            if elsewhere or options.recorder_elsewhere:
+                expected = [*elsewhere, *(["recorder"] if options.recorder_elsewhere else [])]
+                say(f"expected on other hosts, on ROS_DOMAIN_ID={domain_id}: "
+                    + ", ".join(expected)
+                    + ("; the BS waits for them (discovery_timeout)" if bs is not None else
+                       "; this host's nodes run until the BS ends the session (Ctrl-C: stop "
+                       "them)"))
+            if watcher is not None:
+                say(f"logs in {logs}")
+                _without_bs(watcher, nodes, options, scenario, result, signals, say)
+            elif bs is not None:
+                say(f"logs in {logs}; frames in {frames_csv}")
+                if options.foxglove is not None:
+                    say(f"Foxglove: open ws://127.0.0.1:{options.foxglove} (docs/viewers.md); "
+                        "anyone who reaches the port can watch and fly")
+                if pace:
+                    why = "" if options.real_time_factor is not None else \
+                        " for a person watching (--real-time-factor 0: as fast as it goes)"
+                    say(f"paced at real_time_factor {pace:g}{why}")
+                if options.start_paused:
+                    say("paused before the first event: publish false on /bs/pause to start "
+                        "(Foxglove's Publish panel, or ros2 topic pub --once /bs/pause "
+                        "std_msgs/msg/Bool '{data: false}')")
+                while True:
+                    if bs.poll() is not None and not _respawn_bs(bs, options, result, say):
+                        break
+                    if len(signals) > handled:
+                        handled = _escalate(len(signals), handled, bs, nodes, say)
+                        result.interrupted = True
+                    _progress(follower, result, options.progress, total, start, say)
+                    for n in nodes.values():
+                        if n is bs or n.stopping or n.poll() is None:
+                            continue
+                        given_up = not _on_death(n, options, scenario, result, say)
+                        if given_up and not frames_csv.exists() and not bs.stopping:
+                            # The graph never started and cannot now: do not wait for the BS's
+                            # discovery_timeout.
+                            say(f"{n.name} failed before the graph started; stopping the launch")
+                            failed = n.poll()
+                            result.early_failure = 2 if failed == 2 else EXIT_NOT_READY
+                            bs.stopping = True
+                            bs.signal(signal.SIGINT)
+                    time.sleep(POLL_S)
+                result.bs_code = bs.poll()
                 _progress(follower, result, options.progress, total, start, say)
-                for n in nodes.values():
-                    if n is bs or n.stopping or n.poll() is None:
-                        continue
-                    given_up = not _on_death(n, options, scenario, result, say)
-                    if given_up and not frames_csv.exists() and not bs.stopping:
-                        # The graph never started and cannot now: do not wait for the BS's
-                        # discovery_timeout.
-                        say(f"{n.name} failed before the graph started; stopping the launch")
-                        failed = n.poll()
-                        result.early_failure = 2 if failed == 2 else EXIT_NOT_READY
-                        bs.stopping = True
-                        bs.signal(signal.SIGINT)
-                time.sleep(_POLL_S)
-            result.bs_code = bs.poll()
-            _progress(follower, result, options.progress, total, start, say)
         finally:
             follower.close()
             forced = len(signals) > 2
             grace = 0.0 if forced else options.grace
             sig = signal.SIGKILL if forced else signal.SIGINT
-            if bs.poll() is None:  # the loop was left by an exception
-                _stop([bs], grace, sig)
-            _stop(others, grace, sig)
+            if bs is not None and bs.poll() is None:  # the loop was left by an exception
+                stop_nodes([bs], grace, sig)
+            stop_nodes([*others, *([watcher] if watcher else [])], grace, sig)
             if recorder is not None:  # last: it may still take the nodes' last messages
-                _stop([recorder], grace, sig)
+                stop_nodes([recorder], grace, sig)
             if recorder is not None and result.bags and result.bags[-1].is_dir() and \
                     not (result.bags[-1] / "metadata.yaml").exists():
                 say(f"recorder ended with {describe_code(recorder.poll())} without closing "
@@ -360,6 +286,8 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                 _recover_quietly(result.bags[-1], scenario, options.bag, say)
             cleanup = clean_shm(shm_before)
             result.shm_removed, result.shm_kept = len(cleanup.removed), cleanup.kept
+    if bs is None:
+        return _ended_without_bs(result, start, say)
     code = result.bs_code
     result.exit_code = 128 - code if code is not None and code < 0 else (code or 0)
     if result.early_failure is not None:
@@ -374,6 +302,63 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     if result.shm_kept:
         say(f"kept {len(result.shm_kept)} new Fast DDS shared-memory files other processes "
             f"still use: {' '.join(result.shm_kept)}")
+    return result
+
+
+def _without_bs(watcher: NodeProcess, nodes: dict[str, NodeProcess], options: LaunchOptions,
+                scenario: ScenarioConfig, result: LaunchResult, signals: list[int],
+                say: Callable[[str], None]) -> None:
+    """A host without the BS (``--nodes``): its nodes run until the BS, on another host, ends
+    the session (``/bs/session_end``, reported by the session watcher: ``result.bs_code``) or
+    a signal stops them. A node that dies is reported and, with respawn, started again: the
+    BS, waiting for it to rejoin, re-runs the run. A node that refuses its parameters (exit 2)
+    stops the launch at once: it would fail again."""
+    lines = LogLines(watcher.log)
+    while True:
+        for line in lines.new():
+            kind, _, rest = line.partition(" ")
+            if line.startswith(ENDED):
+                result.bs_code = int(line.rsplit(" ", 1)[1])
+                say(f"the BS ended the session with exit code {result.bs_code}")
+                return
+            if kind == SEEN:
+                say(f"{rest} is on the domain")
+            elif kind == GONE:
+                say(f"{rest} left the domain")
+        if signals:
+            result.interrupted = True
+            say("stopping this host's nodes (signal again to force)")
+            return
+        if watcher.poll() is not None:
+            what = f"the session watcher ended with {describe_code(watcher.poll())}"
+            if not _may_restart(watcher, what, say):
+                result.early_failure = EXIT_NOT_READY
+                return
+            say(f"{what}; restarted as pid {watcher.start()}")
+        for n in nodes.values():
+            if n.stopping or n.poll() is None:
+                continue
+            if not _on_death(n, options, scenario, result, say) and n.poll() == 2:
+                say(f"{n.name} refused its parameters; stopping this host's nodes")
+                result.early_failure = 2
+                return
+        time.sleep(POLL_S)
+
+
+def _ended_without_bs(result: LaunchResult, start: float,
+                      say: Callable[[str], None]) -> LaunchResult:
+    """The exit code of a host without the BS: the BS's (from its session end), 130 when a
+    signal stopped it first, 2 or 3 when this host failed first."""
+    if result.early_failure is not None:
+        result.exit_code = result.early_failure
+    elif result.bs_code is not None:
+        result.exit_code = result.bs_code
+    elif result.interrupted:
+        result.exit_code = 130
+    say(f"this host's nodes stopped after {time.monotonic() - start:.1f} s with exit code "
+        f"{result.exit_code}" + (f"; {len(result.deaths)} node deaths" if result.deaths else "")
+        + (f"; removed {result.shm_removed} Fast DDS shared-memory files the nodes left"
+           if result.shm_removed else ""))
     return result
 
 

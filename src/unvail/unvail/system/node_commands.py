@@ -23,7 +23,8 @@ from unvail_model.config import (
 from .errors import LaunchError
 
 __all__ = ["LaunchOptions", "node_commands", "uav_policy", "real_time_factor", "BAG_PATH",
-           "VIEWER_TRANSPORTS", "GRACE_S"]
+           "VIEWER_TRANSPORTS", "GRACE_S", "graph_node_names", "expand_nodes", "check_split",
+           "nodes_here"]
 
 #: Seconds a node gets to exit after SIGINT (the recorder: to close its bag) before SIGKILL.
 GRACE_S = 10.0
@@ -68,6 +69,18 @@ class LaunchOptions:
     real_time_factor: float | None = None
     #: the BS holds the graph before its first event until ``false`` on ``/bs/pause``
     start_paused: bool = False
+    #: the nodes to start on this host (``expand_nodes``); None: the whole graph. The others
+    #: are expected on other hosts, on the same ``ROS_DOMAIN_ID``.
+    nodes: tuple[str, ...] | None = None
+    #: the BS's host: a recorder records on another host (the BS waits for it)
+    recorder_elsewhere: bool = False
+    #: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (``LOCALHOST``, ``SUBNET``, ``OFF``,
+    #: ``SYSTEM_DEFAULT``); None: the environment's, else LOCALHOST for the whole graph and
+    #: SUBNET for part of it
+    discovery_range: str | None = None
+    #: ``ROS_STATIC_PEERS``: addresses of the other hosts (``;``-separated); None: the
+    #: environment's (dropped for the whole graph on LOCALHOST by default)
+    static_peers: str | None = None
 
 
 def _ros_value(value: object) -> str:
@@ -103,7 +116,7 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     commands["uav"] = uav
     bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
           "-p", f"output_dir:={options.out}",
-          "-p", f"extra_subscribers:={1 if options.bag is not None else 0}"]
+          "-p", f"extra_subscribers:={1 if options.bag or options.recorder_elsewhere else 0}"]
     policy = uav_policy(options)   # the parameter file read once
     pace = _pace(options, policy)
     if pace is not None:
@@ -122,7 +135,73 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     if options.foxglove is not None:   # a viewer: no scenario parameters
         commands["foxglove"] = [str(executables["foxglove_node"]), "--ros-args",
                                 "-r", "__node:=foxglove", "-p", f"port:={options.foxglove}"]
+    here = nodes_here(options)
+    if here is not None:   # only this host's (a viewer: wherever it is asked for)
+        commands = {k: v for k, v in commands.items() if k in here or k == "foxglove"}
     return commands
+
+
+def graph_node_names(ue_count: int) -> list[str]:
+    """The lockstep graph's nodes, without the optional recorder."""
+    return [*(f"ue_{i}" for i in range(ue_count)), "uav", "bs"]
+
+
+def expand_nodes(names: str | tuple[str, ...] | list[str], ue_count: int) -> tuple[str, ...]:
+    """``--nodes``: the node names (comma-separated or a sequence; ``ues``: every UE) checked
+    against the graph, in the graph's order."""
+    parts = names.split(",") if isinstance(names, str) else list(names)
+    valid = [*graph_node_names(ue_count), "recorder"]
+    chosen: set[str] = set()
+    for raw in parts:
+        name = raw.strip()
+        if name == "ues":
+            chosen.update(f"ue_{i}" for i in range(ue_count))
+        elif name in valid:
+            chosen.add(name)
+        elif name:
+            raise LaunchError(f"--nodes: {name!r} is not a node of this graph; its nodes are "
+                              f"ue_0..ue_{ue_count - 1} (ues: every UE), uav, bs and recorder "
+                              "(for example --nodes ues,bs)")
+    if not chosen:
+        raise LaunchError("--nodes names no node: give the nodes to start on this host, for "
+                          "example --nodes uav")
+    return tuple(n for n in valid if n in chosen)
+
+
+def nodes_here(options: LaunchOptions) -> tuple[str, ...] | None:
+    """The nodes this host starts: ``options.nodes`` and, with ``--bag``, the recorder; None:
+    the whole graph."""
+    if options.nodes is None:
+        return None
+    if options.bag is not None and "recorder" not in options.nodes:
+        return (*options.nodes, "recorder")
+    return options.nodes
+
+
+def check_split(options: LaunchOptions) -> None:
+    """Refuse what cannot be right on a host that starts only part of the graph: the recorder
+    without a bag, a BS's option on a host without the BS, a domain not named."""
+    nodes = options.nodes
+    if nodes is None:
+        if options.recorder_elsewhere:
+            raise LaunchError("--recorder-elsewhere is for a host that starts part of the graph "
+                              "(--nodes); here the recorder is started with --bag")
+        return
+    if "recorder" in nodes and options.bag is None:
+        raise LaunchError("--nodes names the recorder: give its bag with --bag PATH")
+    if "bs" in nodes:
+        if options.recorder_elsewhere and "recorder" in nodes:
+            raise LaunchError("--recorder-elsewhere and a recorder in --nodes: one recorder "
+                              "records the graph; drop one of them")
+        return
+    bs_only = [flag for flag, given in (
+        ("--real-time-factor", options.real_time_factor is not None),
+        ("--start-paused", options.start_paused),
+        ("--recorder-elsewhere", options.recorder_elsewhere),
+        *((f"--{k.replace('_', '-')}", True) for k in options.bs_parameters)) if given]
+    if bs_only:
+        raise LaunchError(f"{', '.join(bs_only)}: the BS's, and this host does not start it "
+                          "(--nodes); give them on the host that starts the BS")
 
 
 def uav_policy(options: LaunchOptions) -> str:
