@@ -574,6 +574,11 @@ def test_a_command_published_from_a_client_changes_the_next_decision_and_lands_i
         assert not spinner.is_alive() and bs.exit_code == 0
         assert bridge.commands == {topics.BS_PAUSE: 1, topics.UAV_COMMAND: 1}
         assert bridge.dropped_messages == 2
+        # (the bridge takes the last decisions after the BS is done: spin on until the
+        # client has every event's, with a deadline)
+        _wait("every decision at the client", lambda: executor.spin_once(timeout_sec=0.05)  # type: ignore[union-attr]
+              or len(client.data.get(1, [])) >= cfg.events_per_frame, timeout=60,  # type: ignore[union-attr]
+              client=client)
         executor.shutdown()
         executor = None
         recorder.close()
