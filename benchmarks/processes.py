@@ -3,9 +3,9 @@ and where an event's time goes between processes.
 
     python benchmarks/processes.py [--frames 3] [--direct-frames 50] [--round-trips 3000]
                                    [--repeat 3] [--config config/paper.yaml]
-                                   [--telemetry-period 10]
+                                   [--telemetry-period 10] [--delays 0]
 
-Four measurements on the same scenario (default: the paper's, expert, default telemetry):
+Five measurements on the same scenario (default: the paper's, expert, default telemetry):
 
 1. the direct engine (``run_direct``, no ROS);
 2. the in-process graph (``run_scenario(engine="graph")``: every node in this process);
@@ -14,7 +14,12 @@ Four measurements on the same scenario (default: the paper's, expert, default te
    (its start-up excluded);
 4. lockstep round trips between two processes (this one and an echo process started by this
    script with the same QoS, executor and raw CDR publishing as the nodes): the cost of one
-   cross-process hop, measured while nothing else of this benchmark runs.
+   cross-process hop, measured while nothing else of this benchmark runs;
+5. the separate-process graph across three hosts (network namespaces on a bridge: the UEs,
+   the UAV and the BS, each started by its own ``unvail launch --nodes``, UDP only), with each
+   one-way delay of ``--delays`` added between the hosts (``tc`` netem). With the hops per
+   event, a table of the events/s predicted for one-way latencies of 0.1, 1, 5 and 20 ms
+   beside the measured ones.
 
 Then the account: an event is a chain of messages each waiting for the one before, across
 processes. The BS waits for the BSRs of the UEs whose buffer can have changed (poll + BSR: 2
@@ -295,6 +300,50 @@ def measure_processes(config: Path, frames: int, telemetry: int, work: Path,
     return summary["events"], summary["wall_time"], "BS start-up excluded"
 
 
+def measure_hosts(config: Path, frames: int, telemetry: int, work: Path, domain_id: int,
+                  delay_ms: float) -> tuple[int, float, str] | str:
+    """The separate-process graph across three hosts (network namespaces on a bridge,
+    ``unvail.system.netns``): the UEs, the UAV and the BS each started by its own ``unvail
+    launch --nodes`` on its host, UDP only, every packet between hosts delayed by
+    ``delay_ms`` one way (``tc`` netem). Events and the BS's wall time from its summary."""
+    from unvail.system import netns
+    from unvail.system.colcon import SOURCE_ROOT, cached_install
+    from unvail.system.errors import LaunchError
+
+    why = netns.available()
+    if why is not None:
+        return f"not measured: network namespaces: {why}"
+    install = cached_install(SOURCE_ROOT)
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    deadline = 120 + frames * 1000 * (0.002 + 6 * delay_ms / 1000)
+    with netns.Testbed(["ues", "uav", "bs"]) as bed:
+        for host in bed.hosts:
+            if delay_ms:
+                try:
+                    bed.delay(host, delay_ms)
+                except LaunchError as err:
+                    return f"not measured: {err}"
+        procs = {}
+        for host in ("ues", "uav", "bs"):
+            procs[host] = bed.popen(host, [
+                sys.executable, "-m", "unvail.cli", "launch", "--nodes", host,
+                "--config", str(config), "--runs", "1", "--frames", str(frames),
+                "--telemetry-period", str(telemetry), "--domain-id", str(domain_id),
+                "--install-base", str(install), "--out", str(work / host), "--quiet"],
+                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        codes = {}
+        for host, proc in procs.items():
+            try:
+                codes[host] = proc.wait(timeout=deadline)
+            except subprocess.TimeoutExpired:
+                codes[host] = None
+    if any(code != 0 for code in codes.values()):
+        return f"not measured: exit codes {codes}"
+    summary = json.loads((work / "bs" / "summary.json").read_text())
+    return summary["events"], summary["wall_time"], \
+        f"3 namespaces, {delay_ms:g} ms one way" if delay_ms else "3 namespaces"
+
+
 def node_messages(scenario: Any, per_topic: dict[str, float]) -> dict[str, tuple[float, float]]:
     """(messages taken, messages published) per event of each node process, from the
     messages per event of each topic. Counted as a launch without a recorder runs: nothing
@@ -373,6 +422,10 @@ def poll_fraction(scenario: Any, frames: int, telemetry: int,
             {t: c / r.events for t, c in per_topic.items()})
 
 
+def _hosts_name(delay_ms: float) -> str:
+    return "across 3 hosts" + (f" ({delay_ms:g} ms one way)" if delay_ms else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=3,
@@ -388,6 +441,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="ROS parameter file (default: config/paper.yaml)")
     parser.add_argument("--repeat", type=int, default=3,
                         help="rounds of all measurements; the best of each counts (default 3)")
+    parser.add_argument("--delays", default="0",
+                        help="also across three hosts (network namespaces, one unvail launch "
+                             "--nodes each), with these one-way delays in ms (tc netem) "
+                             "between them, comma-separated; 'none': not (default 0; a "
+                             "delay needs the kernel's sch_netem)")
     parser.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo is not None:
@@ -395,6 +453,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in ("frames", "direct_frames", "round_trips", "repeat"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    try:
+        delays = [] if args.delays == "none" else [float(d) for d in args.delays.split(",")]
+    except ValueError:
+        parser.error(f"--delays {args.delays!r}: give milliseconds, for example 0,1, or none")
+    if any(not 0 <= d <= 100 for d in delays):
+        parser.error("--delays: each delay must be 0..100 ms")
 
     from unvail.system.dds import free_domain_id
     from unvail_model import scenario_from_file
@@ -437,6 +501,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if period == tel and best.get(name) is got:
                     cpu = sampler.per_event(scenario.events_per_frame)
                     threads = sampler.threads_per_event(scenario.events_per_frame)
+            for delay in delays:
+                keep(_hosts_name(delay), measure_hosts(
+                    config, args.frames, tel, work / f"{r}-hosts-{delay:g}", domain_id, delay))
             rate, note = measure_round_trips(args.round_trips, domain_id)
             keep("2-process round trips", (args.round_trips, args.round_trips / rate, note)
                  if rate else note)
@@ -444,7 +511,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows: list[tuple[str, str]] = []
     names = ["direct engine", "in-process graph",
              *(f"separate processes (telemetry {p or 'off'})" for p in periods),
-             "2-process round trips"]
+             *(_hosts_name(d) for d in delays), "2-process round trips"]
     rates: dict[str, float] = {}
     for name in names:
         if name not in best:
@@ -506,6 +573,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"{1e6 * th['dds']:.0f} / {1e6 * th['events']:.0f}), "
                       f"{th['switches']:.1f} switches, {taken:.2f} + {sent:.2f} messages, "
                       f"{per_msg} per message")
+        across = rates.get(_hosts_name(0.0), 0.0)
+        if across:
+            print(f"\nacross hosts (3 namespaces, UDP only): {across:,.0f} events/s with no "
+                  f"added delay; with a one-way latency L between hosts an event costs "
+                  f"{1e6 / across:.0f} us + {hops:.2f} x L (predicted; measured where a "
+                  "delay was run):")
+            print("  one-way L   events/s predicted   measured   paper data set (600 000 "
+                  "events)")
+            for ms in sorted({0.1, 1.0, 5.0, 20.0, *(d for d in delays if d)}):
+                predicted = 1 / (1 / across + hops * ms / 1000)
+                got = rates.get(_hosts_name(ms))
+                print(f"  {ms:6g} ms   {predicted:18,.0f}   "
+                      + (f"{got:8,.0f}" if got else "       -")
+                      + f"   {600_000 / (got or predicted) / 60:,.0f} min")
         print(f"  3 000 events/s needs <= {1e6 / 3000 / hop_us:.1f} hops per event at this "
               f"hop latency, and <= {1e6 / 3000 * (os.cpu_count() or 1):.0f} us of node CPU "
               f"per event on {os.cpu_count()} idle cores")

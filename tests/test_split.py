@@ -112,9 +112,16 @@ def test_the_discovery_settings_follow_the_flags_then_the_environment() -> None:
     assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
                    "ROS_STATIC_PEERS": "10.0.0.2;10.0.0.3"}
     with pytest.raises(LaunchError, match=r"--discovery-range 'LAN' is invalid: allowed "
-                                          r"localhost, subnet, off, system_default"):
+                                          r"localhost, subnet, system_default"):
         choose_discovery("lan", None, {}, whole_graph=False)
     with pytest.raises(LaunchError, match=r"ROS_AUTOMATIC_DISCOVERY_RANGE in the environment"):
         choose_discovery(None, None, {"ROS_AUTOMATIC_DISCOVERY_RANGE": "x"}, whole_graph=True)
+    # OFF: no node process would find another; refused with the fix
+    with pytest.raises(LaunchError, match=r"ROS_AUTOMATIC_DISCOVERY_RANGE=OFF in the "
+                                          r"environment: with discovery off no node process "
+                                          r"finds another; give --discovery-range localhost"):
+        choose_discovery(None, None, {"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}, whole_graph=True)
+    with pytest.raises(LaunchError, match="--discovery-range off: with discovery off"):
+        choose_discovery("off", None, {}, whole_graph=False)
     with pytest.raises(LaunchError, match="--static-peers names no address"):
         choose_discovery(None, " ; ", {}, whole_graph=False)

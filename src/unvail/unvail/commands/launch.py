@@ -45,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --nodes ...,bs: a recorder records the graph on another host "
                         "(the BS waits for it and ends a run only once it holds all of it)")
     p.add_argument("--discovery-range", default=None, metavar="RANGE",
-                   help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes: localhost, subnet, off, "
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes: localhost, subnet, "
                         "system_default (default: the environment's, else localhost for the "
                         "whole graph and subnet with --nodes)")
     p.add_argument("--static-peers", default=None, metavar="ADDRS",

@@ -275,6 +275,9 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
 
     from unvail_ros.node_main import spin_until_done
 
+    # isolated: OFF for this graph only, the caller's setting back after it (a launch later in
+    # this process would give its nodes OFF: they could not find each other)
+    before = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
     if isolated:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
     pol = _make_policy(policy, model_path)
@@ -317,3 +320,8 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=context)
+        if isolated:
+            if before is None:
+                os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+            else:
+                os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = before

@@ -68,7 +68,8 @@ def choose_domain_id(asked: int | None, environ: Mapping[str, str]) -> tuple[int
     return free_domain_id(), "a domain no process on this host uses"
 
 
-#: The values of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (REP 2019 / ROS 2 Iron and later).
+#: The values of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (ROS 2 Iron and later). ``OFF`` is refused
+#: for a launch: no node process would find another.
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
 
 
@@ -95,7 +96,13 @@ def choose_discovery(asked_range: str | None, asked_peers: str | None,
         where = "--discovery-range" if asked_range is not None else \
             "ROS_AUTOMATIC_DISCOVERY_RANGE in the environment"
         raise LaunchError(f"{where} {value!r} is invalid: allowed "
-                          f"{', '.join(r.lower() for r in DISCOVERY_RANGES)}")
+                          f"{', '.join(r.lower() for r in DISCOVERY_RANGES if r != 'OFF')}")
+    if value == "OFF":
+        where = "--discovery-range off" if asked_range is not None else \
+            "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF in the environment"
+        raise LaunchError(f"{where}: with discovery off no node process finds another; give "
+                          "--discovery-range localhost (this host) or subnet (other hosts too)"
+                          + ("" if asked_range is not None else ", or unset it"))
     peers = asked_peers
     if peers is None and source != "the whole graph here":
         peers = environ.get("ROS_STATIC_PEERS", "").strip() or None

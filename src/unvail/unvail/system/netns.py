@@ -178,6 +178,24 @@ class Testbed:
     def restore(self, host: str) -> None:
         _ip("link", "set", self.hosts[host].veth, "up")
 
+    def delay(self, host: str, ms: float) -> None:
+        """Delay every packet to ``host`` by ``ms`` milliseconds (``tc`` netem on its link's
+        bridge side; 0: none). With every host delayed, each message between two hosts
+        takes ``ms`` one way. Goes with the link when the testbed closes."""
+        if not (ms >= 0 and ms < 10_000):
+            raise LaunchError(f"delay {ms} ms is invalid: allowed 0..10000")
+        veth = self.hosts[host].veth
+        if ms == 0:
+            subprocess.run(["tc", "qdisc", "del", "dev", veth, "root"], capture_output=True,
+                           check=False)
+            return
+        done = subprocess.run(["tc", "qdisc", "replace", "dev", veth, "root", "netem",
+                               "delay", f"{ms}ms", "limit", "100000"], capture_output=True,
+                              text=True, check=False)
+        if done.returncode != 0:
+            raise LaunchError(f"tc netem on {veth} failed: {done.stderr.strip()} (needs root "
+                              "and the sch_netem kernel module)")
+
     # -- the end ---------------------------------------------------------------------------
     def close(self) -> None:
         """Kill what runs in the namespaces, delete the namespaces, links and bridge."""
