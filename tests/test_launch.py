@@ -36,6 +36,7 @@ class Launcher:
         env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the launcher sets it for its nodes
         self.shm_before = shm_files()
         self.shm_of_nodes: set[str] = set()
+        self.shm_inodes: dict[str, set[int]] = {}
         self.install, self.domain_arg = str(install), f"ROS_DOMAIN_ID={domain_id}"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "unvail.cli", "launch", *args, "--seed", str(SEED),
@@ -68,7 +69,12 @@ class Launcher:
     def note_shm(self, pids: dict[str, int]) -> None:
         """Note the shared-memory files the nodes use (other processes on this machine
         create and leave their own: only the nodes' count)."""
-        self.shm_of_nodes |= shm_files_of(list(pids.values()))
+        used = shm_files_of(list(pids.values()))
+        self.shm_of_nodes |= used
+        for name in used:   # which file: a name another process re-creates later is not it
+            with contextlib.suppress(FileNotFoundError):
+                ino = (Path("/dev/shm") / name).stat().st_ino
+                self.shm_inodes.setdefault(name, set()).add(ino)
 
     def shm_left(self) -> list[str]:
         """The shared-memory files the nodes used and left: unused now, and not kept by the
@@ -82,7 +88,17 @@ class Launcher:
                              r"still use: (.*)$", line):
                 kept |= set(m[1].split())
         return [n for n in shm_leftovers(self.shm_before, among=self.shm_of_nodes)
-                if n not in kept]
+                if n not in kept and self._same_file(n)]
+
+    def _same_file(self, name: str) -> bool:
+        """Whether ``name`` is still the file the nodes used (its inode): port numbers are
+        shared host-wide, and a process of another graph may create a removed port file
+        again after this launch ended, and leave it when it is killed."""
+        try:
+            ino = (Path("/dev/shm") / name).stat().st_ino
+        except FileNotFoundError:
+            return False
+        return ino in self.shm_inodes.get(name, {ino})
 
     def finish(self, timeout: float = 120.0) -> int:
         try:
