@@ -79,6 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         while not stop and not ended.done():
             executor.spin_until_future_complete(ended, timeout_sec=0.25)
         if ended.done():
+            look()
+            if "bs" in expected and "bs" not in present:
+                # the end came from the BS, so it was on the domain (its node name may reach
+                # the graph after its first messages)
+                _say(f"{SEEN} bs")
             _say(f"{ENDED} {ended.result()}")
             code = 0
     finally:
