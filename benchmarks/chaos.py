@@ -74,6 +74,8 @@ from typing import Any
 
 import numpy as np
 
+from unvail.system.processes import LogLines
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 KINDS = ("kill", "stop")
@@ -303,25 +305,6 @@ def busy_load(count: int) -> Iterator[list[subprocess.Popen[bytes]]]:
                 p.wait(timeout=10)
 
 
-class Tail:
-    """The complete lines appended to a file since the last call."""
-
-    def __init__(self, path: Path) -> None:
-        self.path, self._offset, self._partial = path, 0, b""
-
-    def read(self) -> list[str]:
-        try:
-            with self.path.open("rb") as f:
-                f.seek(self._offset)
-                data = f.read()
-        except OSError:
-            return []
-        self._offset += len(data)
-        lines = (self._partial + data).split(b"\n")
-        self._partial = lines.pop()
-        return [line.decode(errors="replace") for line in lines]
-
-
 #: The runner's domain ids: above the test suite's (tests/conftest.py: 1..100), so a chaos run
 #: beside ``make test`` never shares a domain with a test (both draw ids free at the moment they
 #: look, and a test's id is taken only when it starts).
@@ -425,7 +408,7 @@ class Trial:
         self.respawns: list[str] = []
         self.bags: list[Path] = [self.bag]
         self._conts: list[tuple[float, int]] = []  # (when, pid) of pending SIGCONTs
-        self._tails: tuple[Tail, Tail] | None = None
+        self._tails: tuple[LogLines, LogLines] | None = None
         self._next = 0          # the next fault of the schedule
         self._anchor = (0.0, 0, 0)  # the fault before: (time, frame lines, bs lines)
         self._fire_at: float | None = None
@@ -446,13 +429,13 @@ class Trial:
                                          stderr=subprocess.STDOUT, env=env, process_group=0,
                                          cwd=REPO_ROOT, preexec_fn=_pdeathsig(signal.SIGTERM))
         self.t0 = time.monotonic()
-        self._tails = (Tail(self.launch_log), Tail(self.out / "logs" / "bs.log"))
+        self._tails = (LogLines(self.launch_log), LogLines(self.out / "logs" / "bs.log"))
 
     # -- reading ------------------------------------------------------------------------------
     def _read(self) -> None:
         assert self._tails is not None
         now = self._now()
-        for line in self._tails[0].read():
+        for line in self._tails[0].new():
             self.launch_lines.append((now, line))
             if FRAME_LINE.match(line):
                 self.frame_times.append(now)
@@ -466,7 +449,7 @@ class Trial:
                 self.respawns.append(f"{restart[1]}: {restart[3]}")
                 if (bag := re.search(r"recording into (\S+)$", line)) is not None:
                     self.bags.append(Path(bag[1]))
-        for line in self._tails[1].read():
+        for line in self._tails[1].new():
             self.bs_lines.append((now, line))
 
     # -- faults -------------------------------------------------------------------------------
