@@ -329,7 +329,8 @@ def measure_hosts(config: Path, frames: int, telemetry: int, work: Path, domain_
                 sys.executable, "-m", "unvail.cli", "launch", "--nodes", host,
                 "--config", str(config), "--runs", "1", "--frames", str(frames),
                 "--telemetry-period", str(telemetry), "--domain-id", str(domain_id),
-                "--install-base", str(install), "--out", str(work / host), "--quiet"],
+                "--install-base", str(install), "--out", str(work / host), "--quiet",
+                *(["--other-hosts", "2"] if host == "bs" else [])],
                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         codes = {}
         for host, proc in procs.items():

@@ -277,10 +277,9 @@ def test_two_hosts_each_with_unvail_launch_give_the_direct_engines_bytes(
     from unvail_model.samples import ARRAY_FIELDS
 
     out_a, out_b, bag = tmp_path / "a", tmp_path / "b", tmp_path / "bag"
-    # (6 frames, about 15 s: a host without the BS gets the end only if its watcher has
-    # discovered the BS by then; in 2 of about 10 runs of 2 frames (5 s) it had not. The BS
-    # does not wait for the watchers yet: docs/hosts.md, issue 17)
-    common = ["--runs", "1", "--frames", "6"]
+    # (2 frames, about 5 s: before the BS waited for the other host's session watcher, that
+    # host missed the end in 2 of about 10 such runs and ran on until Ctrl-C)
+    common = ["--runs", "1", "--frames", "2"]
     with netns.Testbed(["uav", "pc"]) as bed:
         # GIVEN the UAV's host: `unvail launch --nodes uav`, started first
         a = HostLaunch(bed, "uav", ["--nodes", "uav", "--out", str(out_a), *common],
@@ -301,9 +300,10 @@ def test_two_hosts_each_with_unvail_launch_give_the_direct_engines_bytes(
     assert "bs is on the domain" in a.text()
     assert "the BS ended the session with exit code 0" in a.text()
     assert "expected on other hosts" in b.text() and ": uav; the BS waits" in b.text()
+    assert "the session watchers of 1 other host(s)" in b.text()
     assert "ue_0 pid" in b.text() and "recorder pid" in b.text() and "uav pid" not in b.text()
     # AND frames.csv is the direct engine's, byte for byte; the bag converts to its data set
-    scenario = scenario_from_file(default_config()).replace(runs=1, frames=6, seed=11)
+    scenario = scenario_from_file(default_config()).replace(runs=1, frames=2, seed=11)
     direct = tmp_path / "direct"
     run_scenario(scenario, engine="direct", policy=ExpertPolicy(), out_dir=direct,
                  bag=direct / "bag")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,10 @@ TINY = RlConfig(loads=(1.0,), episode_frames=1, steps=16_384, n_envs=4, n_steps=
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[tuple[int, float]]]:
     out = tmp_path_factory.mktemp("rl")
+    before = set(Path(tempfile.gettempdir()).glob("SB3-*"))
     result = train_ppo(SMALL, TINY, out)
+    # stable-baselines3's default logger would leave an empty SB3-<date> folder per training
+    assert set(Path(tempfile.gettempdir()).glob("SB3-*")) == before
     return out, result.curve
 
 

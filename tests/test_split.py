@@ -55,6 +55,14 @@ def test_only_this_hosts_nodes_start_and_the_bs_knows_of_a_remote_recorder(
     alone = commands(nodes=("bs",), recorder_elsewhere=True)
     assert set(alone) == {"bs"} and "extra_subscribers:=1" in alone["bs"]
     assert "extra_subscribers:=0" in commands(nodes=("bs",))["bs"]
+    # AND the BS waits for one other host's session watcher when part of the graph is
+    # elsewhere (the two-host case), for --other-hosts N of them, and for none for the whole
+    # graph here or when the other hosts run ros2 run (--other-hosts 0)
+    assert "session_watchers:=1" in pc["bs"] and "session_watchers:=1" in alone["bs"]
+    assert not any("session_watchers" in a for a in whole["bs"])
+    assert "session_watchers:=2" in commands(nodes=("bs",), other_hosts=2)["bs"]
+    assert not any("session_watchers" in a
+                   for a in commands(nodes=("bs",), other_hosts=0)["bs"])
     # AND a viewer starts wherever it is asked for
     assert set(commands(nodes=("uav",), foxglove=8765)) == {"uav", "foxglove"}
     assert nodes_here(LaunchOptions(config=tiny_config, out=tmp_path)) is None
@@ -69,6 +77,9 @@ def test_only_this_hosts_nodes_start_and_the_bs_knows_of_a_remote_recorder(
     ({"nodes": ("ue_0",), "start_paused": True}, r"--start-paused: the BS's"),
     ({"nodes": ("uav",), "recorder_elsewhere": True}, r"--recorder-elsewhere: the BS's"),
     ({"recorder_elsewhere": True}, r"--recorder-elsewhere is for a host that starts part"),
+    ({"nodes": ("uav",), "other_hosts": 1}, r"--other-hosts: the BS's"),
+    ({"other_hosts": 2}, r"--other-hosts is for the BS's host when it starts part"),
+    ({"nodes": ("bs",), "other_hosts": -1}, r"--other-hosts -1: give the number of other"),
     ({"nodes": ("bs", "recorder"), "bag": Path("b"), "recorder_elsewhere": True},
      r"one recorder records the graph"),
 ])
@@ -125,3 +136,36 @@ def test_the_discovery_settings_follow_the_flags_then_the_environment() -> None:
         choose_discovery("off", None, {}, whole_graph=False)
     with pytest.raises(LaunchError, match="--static-peers names no address"):
         choose_discovery(None, " ; ", {}, whole_graph=False)
+
+
+def test_the_bs_waits_for_the_session_watchers_of_the_other_hosts(context: object) -> None:
+    """A host without the BS learns the session's end from ``/bs/session_end``; a BS that
+    ended before that host's watcher matched it would leave the host running, so the BS's
+    ready wait counts the watchers (``session_watchers``, from ``--other-hosts``)."""
+    import time
+
+    from std_msgs.msg import Int32
+
+    from unvail.runs.runner import _parameters
+    from unvail_bs.bs_node import BsNode
+    from unvail_model import PAPER
+    from unvail_ros import topics
+    from unvail_ros.qos import SESSION_END_QOS
+
+    # GIVEN a BS told of one other host
+    bs = BsNode(context=context, parameter_overrides=_parameters(PAPER, session_watchers=1))
+    try:
+        # THEN before any watcher is matched, its ready wait names what it waits for
+        assert bs.session_end.missing() == [
+            "/bs/session_end: 0 of 1 session watcher(s) matched (one per other host that runs "
+            "unvail launch --nodes: --other-hosts)"]
+        assert any("session watcher" in line for line in bs.missing_matches())
+        # WHEN a watcher subscribes: that line goes (an event, with a deadline)
+        bs.create_subscription(Int32, topics.SESSION_END, lambda _m: None, SESSION_END_QOS)
+        deadline = time.monotonic() + 10
+        while bs.session_end.missing() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert bs.session_end.missing() == []
+        assert not any("session watcher" in line for line in bs.missing_matches())
+    finally:
+        bs.destroy_node()

@@ -122,7 +122,7 @@ class BsNode(GraphNode):
         self.x2_pub = self.create_publisher(fma, topics.X2, PROTOCOL_QOS)
         self.fm_pub = self.create_publisher(fma, topics.FRAME_METRICS, TELEMETRY_QOS)
         self.clock_out = ClockOut(self.clock_pub, always=bool(self.extra_subscribers))
-        self.session_end = SessionEnd(self)   # for the hosts without a BS
+        self.session_end = SessionEnd(self, p.session_watchers)   # for the hosts without a BS
         self._send_poll = [raw_publish(p) for p in self.poll_pubs]
         self._send_x2 = raw_publish(self.x2_pub)
         self._init_scene()
@@ -198,7 +198,8 @@ class BsNode(GraphNode):
         """What is not matched yet (empty when the graph is ready)."""
         return missing_matches(self, ue_count=self.n, extra=self.extra_subscribers,
                                poll_pubs=self.poll_pubs, x2_pub=self.x2_pub,
-                               bsr_subs=self._bsr_subs, relay_sub=self._relay_sub)
+                               bsr_subs=self._bsr_subs,
+                               relay_sub=self._relay_sub) + self.session_end.missing()
 
     def _poll_ready(self) -> None:
         missing = self.missing_matches() or self._watch.not_alive()

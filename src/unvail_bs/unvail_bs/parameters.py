@@ -23,6 +23,7 @@ class BsParameters:
     rejoin_timeout: float
     resume: bool
     max_attempts: int
+    session_watchers: int
 
 
 def declare_bs_parameters(node: Any) -> BsParameters:
@@ -43,6 +44,9 @@ def declare_bs_parameters(node: Any) -> BsParameters:
             "continue output_dir after its last completed run (a BS that was killed)")
     declare(node, "max_attempts", 10,
             "attempts of one run (1 + re-runs after faults) before the BS gives up")
+    declare(node, "session_watchers", 0,
+            "readers of /bs/session_end (the session watchers of other hosts' unvail launch) "
+            "to wait for before the first event")
     first_run, extra = int(get(node, "first_run")), int(get(node, "extra_subscribers"))
     discovery = float(get(node, "discovery_timeout"))
     telemetry = int(get(node, "telemetry_period"))
@@ -56,6 +60,10 @@ def declare_bs_parameters(node: Any) -> BsParameters:
     for k, v in timeouts.items():
         if not v > 0:
             raise ConfigError(f"parameter '{k}' = {v} is invalid: allowed > 0 (wall seconds)")
+    watchers = int(get(node, "session_watchers"))
+    if watchers < 0:
+        raise ConfigError(f"parameter 'session_watchers' = {watchers} is invalid: allowed >= 0 "
+                          "(the number of other hosts that run unvail launch --nodes)")
     attempts = int(get(node, "max_attempts"))
     if attempts < 1:
         raise ConfigError(f"parameter 'max_attempts' = {attempts} is invalid: allowed >= 1")
@@ -66,4 +74,4 @@ def declare_bs_parameters(node: Any) -> BsParameters:
                           "the output_dir of the BS to continue")
     return BsParameters(out, discovery, extra, first_run, telemetry,
                         timeouts["response_timeout"], timeouts["rejoin_timeout"], resume,
-                        attempts)
+                        attempts, watchers)

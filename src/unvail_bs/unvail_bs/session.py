@@ -118,19 +118,28 @@ def ask_policy(node: Any, topic: str, on_name: Any) -> Any:
 
 class SessionEnd:
     """``/bs/session_end`` (``unvail_ros.topics.SESSION_END``): created with the BS, so that the
-    readers of other hosts are matched long before the end; ``announce(code)`` publishes the
-    exit code once and waits until every matched reader has it (``SESSION_END_ACK_S`` at
-    most)."""
+    readers of other hosts are matched long before the end (the BS waits for ``watchers`` of
+    them before its first event: ``missing``); ``announce(code)`` publishes the exit code once
+    and waits until every matched reader has it (``SESSION_END_ACK_S`` at most)."""
 
-    def __init__(self, node: Any) -> None:
+    def __init__(self, node: Any, watchers: int = 0) -> None:
         from std_msgs.msg import Int32
 
         from unvail_ros import topics
         from unvail_ros.qos import SESSION_END_QOS
 
-        self._node, self._msg = node, Int32
+        self._node, self._msg, self._watchers = node, Int32, watchers
         self._pub = node.create_publisher(Int32, topics.SESSION_END, SESSION_END_QOS)
         self.announced: int | None = None
+
+    def missing(self) -> list[str]:
+        """Before the first event: the session watchers not matched yet (``watchers``: the
+        other hosts that run ``unvail launch --nodes``; each then gets the end)."""
+        matched = self._pub.get_subscription_count()
+        if matched >= self._watchers:
+            return []
+        return [f"/bs/session_end: {matched} of {self._watchers} session watcher(s) matched "
+                "(one per other host that runs unvail launch --nodes: --other-hosts)"]
 
     def announce(self, code: int) -> None:
         if self.announced is not None:

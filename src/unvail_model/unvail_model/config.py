@@ -259,7 +259,7 @@ NODE_PARAMETERS: dict[str, dict[str, Any]] = {
     "bs": {"output_dir": "", "discovery_timeout": 60.0, "extra_subscribers": 0,
            "first_run": 0, "telemetry_period": 10, "real_time_factor": 0.0,
            "response_timeout": 5.0, "rejoin_timeout": 30.0, "resume": False,
-           "max_attempts": 10, "start_paused": False},
+           "max_attempts": 10, "start_paused": False, "session_watchers": 0},
     "uav": {"policy": "expert", "model_path": "", "telemetry_period": 10},
     "ue": {"ue_id": 0, "arrival_rate": 0.0, "sector": -1},
     "recorder": {"bag_path": "", "topics": ("",), "all_topics": False,

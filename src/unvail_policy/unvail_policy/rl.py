@@ -147,6 +147,7 @@ def _train(scenario: ScenarioConfig, cfg: RlConfig, out: Path,
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -158,6 +159,9 @@ def _train(scenario: ScenarioConfig, cfg: RlConfig, out: Path,
                 seed=cfg.seed, device="cpu", verbose=0,
                 policy_kwargs={"net_arch": {"pi": list(cfg.hidden), "vf": list(cfg.hidden)},
                                "activation_fn": torch.nn.ReLU})
+    # no output formats: stable-baselines3's default logger makes an empty folder in the
+    # temporary directory (SB3-<date>) at every learn(); the curve is ours (curve.csv)
+    model.set_logger(Logger(folder=None, output_formats=[]))
     result = RlResult()
     cpu0, wall0 = time.process_time(), time.monotonic()
     budget = cfg.cpu_minutes * 60.0

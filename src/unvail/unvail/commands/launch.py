@@ -44,6 +44,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--recorder-elsewhere", action="store_true",
                    help="with --nodes ...,bs: a recorder records the graph on another host "
                         "(the BS waits for it and ends a run only once it holds all of it)")
+    p.add_argument("--other-hosts", type=int, default=None, metavar="N",
+                   help="with --nodes ...,bs: how many other hosts run unvail launch --nodes "
+                        "(the BS waits for each before its first event, so each gets the end; "
+                        "default 1 when nodes are elsewhere; 0 when they run ros2 run)")
     p.add_argument("--discovery-range", default=None, metavar="RANGE",
                    help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes: localhost, subnet, "
                         "system_default (default: the environment's, else localhost for the "
@@ -91,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         domain_id=args.domain_id, telemetry_period=args.telemetry_period, policy=args.policy,
         model=args.model, bs_parameters=bs,
         nodes=None if args.nodes is None else tuple(args.nodes.split(",")),
-        recorder_elsewhere=args.recorder_elsewhere, discovery_range=args.discovery_range,
+        recorder_elsewhere=args.recorder_elsewhere, other_hosts=args.other_hosts,
+        discovery_range=args.discovery_range,
         static_peers=args.static_peers, install_base=args.install_base, grace=args.grace,
         progress=not args.quiet)
     return launch(options).exit_code

@@ -74,6 +74,7 @@ from .node_commands import (
     node_commands,
     nodes_here,
     real_time_factor,
+    session_watchers,
 )
 from .processes import POLL_S, LogLines, NodeProcess, describe_code, stop_nodes
 from .progress import FramesFollower, frame_line
@@ -202,6 +203,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
         "session", [sys.executable, "-m", "unvail.system.session_watch",
                     "--expect", ",".join(elsewhere)], env, logs / "session.log")
     recorder = nodes.get("recorder")
+    watchers = session_watchers(options, scenario.ue_count)
     result = LaunchResult(exit_code=0, bs_code=None, domain_id=domain_id)
     if options.bag is not None:
         result.bags.append(options.bag)
@@ -228,7 +230,8 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
                 expected = [*elsewhere, *(["recorder"] if options.recorder_elsewhere else [])]
                 say(f"expected on other hosts, on ROS_DOMAIN_ID={domain_id}: "
                     + ", ".join(expected)
-                    + ("; the BS waits for them (discovery_timeout)" if bs is not None else
+                    + (f"; the BS waits for them, and for the session watchers of {watchers} "
+                       "other host(s) (discovery_timeout)" if bs is not None else
                        "; this host's nodes run until the BS ends the session (Ctrl-C: stop "
                        "them)"))
             if watcher is not None:

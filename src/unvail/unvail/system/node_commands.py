@@ -24,7 +24,7 @@ from .errors import LaunchError
 
 __all__ = ["LaunchOptions", "node_commands", "uav_policy", "real_time_factor", "BAG_PATH",
            "VIEWER_TRANSPORTS", "GRACE_S", "graph_node_names", "expand_nodes", "check_split",
-           "nodes_here"]
+           "nodes_here", "session_watchers"]
 
 #: Seconds a node gets to exit after SIGINT (the recorder: to close its bag) before SIGKILL.
 GRACE_S = 10.0
@@ -74,6 +74,10 @@ class LaunchOptions:
     nodes: tuple[str, ...] | None = None
     #: the BS's host: a recorder records on another host (the BS waits for it)
     recorder_elsewhere: bool = False
+    #: the BS's host: how many other hosts run ``unvail launch --nodes`` (the BS waits for
+    #: each one's session watcher, so that each gets the end); None: 1 when part of the graph
+    #: is elsewhere (``session_watchers``)
+    other_hosts: int | None = None
     #: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (``LOCALHOST``, ``SUBNET``, ``OFF``,
     #: ``SYSTEM_DEFAULT``); None: the environment's, else LOCALHOST for the whole graph and
     #: SUBNET for part of it
@@ -117,6 +121,9 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
           "-p", f"output_dir:={options.out}",
           "-p", f"extra_subscribers:={1 if options.bag or options.recorder_elsewhere else 0}"]
+    watchers = session_watchers(options, scenario.ue_count)
+    if watchers:
+        bs += ["-p", f"session_watchers:={watchers}"]
     policy = uav_policy(options)   # the parameter file read once
     pace = _pace(options, policy)
     if pace is not None:
@@ -178,11 +185,29 @@ def nodes_here(options: LaunchOptions) -> tuple[str, ...] | None:
     return options.nodes
 
 
+def session_watchers(options: LaunchOptions, ue_count: int) -> int:
+    """The BS's ``session_watchers``: ``--other-hosts``, else 1 when the BS's host starts only
+    part of the graph (the two-host case; 0 for the whole graph here)."""
+    if options.other_hosts is not None:
+        return options.other_hosts
+    here = nodes_here(options)
+    if here is None or "bs" not in here:
+        return 0
+    elsewhere = [n for n in graph_node_names(ue_count) if n not in here]
+    return 1 if elsewhere or options.recorder_elsewhere else 0
+
+
 def check_split(options: LaunchOptions) -> None:
     """Refuse what cannot be right on a host that starts only part of the graph: the recorder
     without a bag, a BS's option on a host without the BS, a domain not named."""
     nodes = options.nodes
+    if options.other_hosts is not None and options.other_hosts < 0:
+        raise LaunchError(f"--other-hosts {options.other_hosts}: give the number of other "
+                          "hosts that run unvail launch --nodes (0 or more)")
     if nodes is None:
+        if options.other_hosts:
+            raise LaunchError("--other-hosts is for the BS's host when it starts part of the "
+                              "graph (--nodes ...,bs); this launch starts the whole graph")
         if options.recorder_elsewhere:
             raise LaunchError("--recorder-elsewhere is for a host that starts part of the graph "
                               "(--nodes); here the recorder is started with --bag")
@@ -198,6 +223,7 @@ def check_split(options: LaunchOptions) -> None:
         ("--real-time-factor", options.real_time_factor is not None),
         ("--start-paused", options.start_paused),
         ("--recorder-elsewhere", options.recorder_elsewhere),
+        ("--other-hosts", options.other_hosts is not None),
         *((f"--{k.replace('_', '-')}", True) for k in options.bs_parameters)) if given]
     if bs_only:
         raise LaunchError(f"{', '.join(bs_only)}: the BS's, and this host does not start it "
