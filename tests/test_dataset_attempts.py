@@ -76,19 +76,35 @@ def _edit(messages: list[Message], change: Callable[[str, list[float]], list[flo
     return out
 
 
-def _legacy(messages: list[Message]) -> list[Message]:
-    """The messages as a bag recorded before the attempt field has them."""
+#: the fields a bag recorded before the lookahead (issue 17) does not have
+_LOOKAHEAD = {"granted", "polled", *(f"{p}_{i}" for p in ("head_demand", "polled")
+                                      for i in range(CFG.ue_count))}
+
+
+def _before_lookahead(messages: list[Message], dropped: frozenset[str] = frozenset()
+                      ) -> list[Message]:
+    """The messages as a bag recorded before the lookahead has them (no /ue_<i>/arrivals,
+    no head demands and poll counts in the X2, no fences in polls and grants), without the
+    fields ``dropped`` too."""
     out = []
     for t, ty, ns, data in messages:
+        if t.endswith("/arrivals"):
+            continue
         c = _records().get(t)
         if c is None:
             out.append((t, ty, ns, data))
             continue
+        gone = _LOOKAHEAD | dropped
         fields = c.record.fields
-        old = RecordCodec(topics.Record(t, tuple(f for f in fields if f != "attempt")))
-        values = [v for f, v in zip(fields, c.decode(data), strict=True) if f != "attempt"]
+        old = RecordCodec(topics.Record(t, tuple(f for f in fields if f not in gone)))
+        values = [v for f, v in zip(fields, c.decode(data), strict=True) if f not in gone]
         out.append((t, ty, ns, old.encode(values)))
     return out
+
+
+def _legacy(messages: list[Message]) -> list[Message]:
+    """The messages as a bag recorded before the attempt field has them."""
+    return _before_lookahead(messages, frozenset({"attempt"}))
 
 
 def _field(t: str, name: str) -> int:
@@ -146,7 +162,8 @@ def test_bag_from_before_the_attempt_field_still_converts(direct, tmp_path: Path
     # GIVEN the same runs in the old layout (no attempt), plain and with a re-run of run 1
     plain = _write(tmp_path / "old", _legacy(messages))
     aborted = _legacy(_aborted_attempt(messages, run=1, events=30, attempt=1.0))
-    cut = next(i for i, m in enumerate(messages) if m[0] in _records() and
+    kept = [m for m in messages if not m[0].endswith("/arrivals")]   # as _legacy keeps them
+    cut = next(i for i, m in enumerate(kept) if m[0] in _records() and
                _records()[m[0]].decode(m[3])[0] == 1)   # run 1's first record
     rerun = _legacy(messages)
     old_rerun = _write(tmp_path / "old_rerun", rerun[:cut] + aborted + rerun[cut:])
@@ -157,6 +174,16 @@ def test_bag_from_before_the_attempt_field_still_converts(direct, tmp_path: Path
     dropped = got.provenance["sources"][0]["aborted_attempts"]
     assert dropped["runs"] == [1] and dropped["attempts"] == {"1": 0}   # 0: no attempt field
     assert dropped["x2_dropped"] == dropped["relay_dropped"] == 30
+
+
+def test_bag_from_before_the_lookahead_still_converts(direct, tmp_path: Path) -> None:
+    bag, messages = direct
+    # GIVEN the same runs as recorded before the X2 carried head demands and poll counts
+    old = _write(tmp_path / "old", _before_lookahead(messages))
+    (mcap,) = old.glob("*.mcap")
+    assert b"head_demand_0" not in mcap.read_bytes()
+    # THEN it converts to the same data set
+    assert _equal(samples_from_bags([old]), samples_from_bags([bag]))
 
 
 def test_bags_of_one_recording_make_one_data_set(direct, tmp_path: Path) -> None:

@@ -4,7 +4,9 @@ A UE and the UAV are subclassed so that, at chosen events, they publish on their
 writers (one writer per topic: DDS keeps its order) records that are stale (an older attempt,
 another event) before the real answer, or wrong (the right index, contents that cannot be
 right) instead of it. The BS must refuse every stale one and detect every wrong one (hold,
-re-run as the next attempt), never take one: the run then equals the direct engine's.
+re-run as the next attempt), never take one: the run then equals the direct engine's. The
+BSRs and uplinks are checks the BS does not wait for (``unvail_bs.mirror``): a wrong one is
+detected whenever it comes, and named by its own event.
 """
 
 from __future__ import annotations
@@ -15,13 +17,15 @@ import pytest
 
 from unvail.runs.runner import _parameters, run_scenario
 from unvail_model import PAPER, ExpertPolicy
+from unvail_ros import topics
+from unvail_ros.codec import RecordCodec
 
 pytestmark = pytest.mark.ros
 
 CFG = PAPER.replace(runs=1, frames=3, events_per_frame=200, seed=21)
-# attempt 1: a wrong BSR (at a frame start: every UE's BSR is awaited) -> attempt 2: a wrong
-# relay -> attempt 3, the one that counts: stale BSRs and a stale relay (of attempt 2)
-WRONG_BSR_EVENT, WRONG_RELAY_EVENT = 400, 100
+# attempt 1: a wrong BSR -> attempt 2: a wrong relay -> attempt 3: a wrong uplink -> attempt
+# 4, the one that counts: stale BSRs and a stale relay (of attempt 3)
+WRONG_BSR_EVENT, WRONG_RELAY_EVENT, WRONG_UPLINK_EVENT = 400, 100, 300
 STALE_BSR_EVENT, STALE_RELAY_EVENT = 200, 450
 UE = 2
 
@@ -33,52 +37,78 @@ def _nodes(context: Any) -> tuple[Any, Any, list[Any]]:
 
     class ForgingUe(UeNode):
         """UE ``UE``: in attempt 1, a wrong BSR instead of the real one at WRONG_BSR_EVENT's
-        poll (``generated`` one frame short); in attempt 3, stale ones before the real one at
-        STALE_BSR_EVENT's (of attempt 2, then of the next event)."""
+        poll (``generated`` one frame short); in attempt 3, a wrong uplink (another service
+        demand) at its first grant from WRONG_UPLINK_EVENT on; in attempt 4, stale BSRs
+        before the real one at STALE_BSR_EVENT's (of attempt 3, then of the next event)."""
 
-        def on_poll(self, data: bytes) -> None:
-            run, attempt, frame, event, t, _ = self._unpack_poll(data)
-            if (attempt, event) in ((1, WRONG_BSR_EVENT), (3, STALE_BSR_EVENT)) and \
-                    self.model is not None:
-                m = self.model
-                forged = [run, attempt, frame, event, t, self.ue_id, len(m.queue), 0.0,
-                          m.generated, m.sector, max(m.next_arrival, t)]
-                if event == WRONG_BSR_EVENT:
-                    forged[8] -= self.scenario.packets_per_frame
-                    self._send_bsr(self._pack_bsr(*forged))
-                    return
-                # stale, and plausible: one packet more than the real queue
-                forged[6] += 1
-                self._send_bsr(self._pack_bsr(*[run, 2.0, *forged[2:]]))
-                self._send_bsr(self._pack_bsr(*[*forged[:3], event + 1, *forged[4:]]))
-            super().on_poll(data)
+        forged_uplink_event = -1
+        _unpack_bsr_all = staticmethod(RecordCodec(topics.Record(
+            topics.bsr_topic(UE), topics.BSR_FIELDS)).unpacker())
+        _unpack_uplink_all = staticmethod(RecordCodec(topics.Record(
+            topics.uplink_topic(UE), topics.UPLINK_FIELDS)).unpacker())
+
+        def _poll(self, v: tuple[float, ...]) -> None:
+            run, attempt, event = v[0], v[1], v[3]
+            send = self._send_bsr
+            if (attempt, event) == (1, WRONG_BSR_EVENT):
+                def forge(data: bytes) -> None:
+                    values = list(self._unpack_bsr_all(data))
+                    values[8] -= self.scenario.packets_per_frame
+                    send(self._pack_bsr(*values))
+                self._send_bsr = forge
+            elif (attempt, event) == (4, STALE_BSR_EVENT):
+                def stale(data: bytes) -> None:
+                    values = list(self._unpack_bsr_all(data))
+                    values[6] += 1   # plausible: one packet more than the real queue
+                    send(self._pack_bsr(*[run, 3.0, *values[2:]]))
+                    send(self._pack_bsr(*[*values[:3], event + 1, *values[4:]]))
+                    send(data)
+                self._send_bsr = stale
+            try:
+                super()._poll(v)
+            finally:
+                self._send_bsr = send
+
+        def _grant(self, v: tuple[float, ...]) -> None:
+            send = self._send_uplink
+            if v[1] == 3 and v[3] >= WRONG_UPLINK_EVENT and self.forged_uplink_event < 0 \
+                    and self.model is not None and self.model.queue:
+                self.forged_uplink_event = int(v[3])
+
+                def forge(data: bytes) -> None:
+                    values = list(self._unpack_uplink_all(data))
+                    values[7] *= 1.5   # another service demand than the packet's
+                    send(self._pack_uplink(*values))
+                self._send_uplink = forge
+            try:
+                super()._grant(v)
+            finally:
+                self._send_uplink = send
 
     class ForgingUav(UavNode):
         """In attempt 2, instead of the real relay at WRONG_RELAY_EVENT, one that says a
         packet was delivered from a buffer the BS knows empty, or none from a full one; in
-        attempt 3, one of attempt 2 (aborted) with the right event before the real one at
+        attempt 4, one of attempt 3 (aborted) with the right event before the real one at
         STALE_RELAY_EVENT."""
 
-        def on_uplink(self, data: bytes) -> None:
-            pending = self._pending
-            if pending is not None and \
-                    (pending[1], pending[3]) in ((2, WRONG_RELAY_EVENT), (3, STALE_RELAY_EVENT)):
-                run, attempt, frame, event, t, active, a = pending
-                ue, has_packet, demand = self._unpack_uplink(data)[3:]
-                if int(ue) == a.ue:
-                    values = [run, attempt, frame, event, t, a.ue, a.move, active,
-                              a.sector_before, a.sector, a.distance, has_packet, demand,
-                              0.0, a.energy, 1.0 if a.switched else 0.0, self.uav.battery]
-                    if event == WRONG_RELAY_EVENT:
-                        values[11] = 1.0 - has_packet   # a packet from nowhere, or lost
-                        values[12] = max(demand, 1e-3)
-                        self._pending = None
-                        self._send_relay(self._pack_relay(*values))
-                        return
+        def __init__(self, **kw: Any) -> None:
+            super().__init__(**kw)
+            send = self._send_relay
+            unpack = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)).unpacker()
+
+            def relay(data: bytes) -> None:
+                values = list(unpack(data))
+                if (values[1], values[3]) == (2, WRONG_RELAY_EVENT):
+                    values[11] = 1.0 - values[11]   # a packet from nowhere, or lost
+                    values[12] = max(values[12], 1e-3)
+                    send(self._pack_relay(*values))
+                    return
+                if (values[1], values[3]) == (4, STALE_RELAY_EVENT):
                     # of the aborted attempt, and plausible: another service time
-                    values[1], values[13] = 2.0, 99.0
-                    self._send_relay(self._pack_relay(*values))
-            super().on_uplink(data)
+                    send(self._pack_relay(*[values[0], 3.0, *values[2:13], 99.0,
+                                            *values[14:]]))
+                send(data)
+            self._send_relay = relay
 
     bs = BsNode(context=context, parameter_overrides=_parameters(CFG))
     uav = ForgingUav(context=context, policy=ExpertPolicy(),
@@ -109,11 +139,14 @@ def test_stale_answers_are_refused_and_wrong_ones_detected(context: Any) -> None
             n.destroy_node()
     # THEN both wrong answers were detected where they were given, each made a new attempt
     kinds = [(k, node, where) for k, node, _, where in bs._watch.detected]
+    up = ues[UE].forged_uplink_event
+    assert up >= WRONG_UPLINK_EVENT
     assert kinds == [
         ("inconsistent", f"ue_{UE}", f"run 0 attempt 1 frame 2 event {WRONG_BSR_EVENT}"),
-        ("inconsistent", "uav", f"run 0 attempt 2 frame 0 event {WRONG_RELAY_EVENT}")]
+        ("inconsistent", "uav", f"run 0 attempt 2 frame 0 event {WRONG_RELAY_EVENT}"),
+        ("inconsistent", f"ue_{UE}", f"run 0 attempt 3 frame {up // 200} event {up}")]
     assert bs.exit_code == 0 and bs.failure is None
-    assert [s.attempts for s in bs.statuses] == [3]
+    assert [s.attempts for s in bs.statuses] == [4]
     # AND every stale answer was refused: two BSRs and one relay at least (more may be late
     # answers of the aborted attempts), none taken
     assert bs.stale["bsr"] >= 2 and bs.stale["relay"] >= 1

@@ -1,13 +1,15 @@
 """The neighbour BS node: the graph's timing reference and scheduler bookkeeping.
 
 Per event it publishes ``/clock``, polls the UEs whose buffer can have changed by itself
-(``/ue_<i>/poll``: a frame's first event, a passed ``next_arrival``, every ``telemetry_period``
-events) and collects their ``/ue_<i>/bsr`` (waiting only for those whose buffer can have
-changed), forwards every buffer's length with the UE sectors as X2 scheduling information
-(``/x2/scheduling``) to the UAV, receives the relayed packet
-(``/uav/relay``), accounts the frame metrics (``/bs/frame_metrics``) and advances time. Between
-polls it keeps each buffer's length from the last report minus the packets relayed since. It
-runs ``runs`` runs of ``frames`` frames, starting once every protocol topic is matched.
+(``/ue_<i>/poll``: a frame's first event, a packet arrived, every ``telemetry_period``
+events), forwards every buffer's length, sector and head packet's service demand as X2
+scheduling information (``/x2/scheduling``) to the UAV, receives the relayed packet
+(``/uav/relay``), accounts the frame metrics (``/bs/frame_metrics``) and advances time. It
+knows the buffers from its mirror of the UEs (``unvail_bs.mirror``: at a frame's first event it
+waits for each UE's announcement of the frame's packets, ``/ue_<i>/arrivals``), so it waits
+for nothing else than the relay; the UEs' BSRs and uplinks are checked against the mirror as
+they come, and a run ends once all of them agreed. It runs ``runs`` runs of ``frames`` frames,
+starting once every protocol topic is matched.
 
     ros2 run unvail_bs bs_node --ros-args --params-file config/paper.yaml -p output_dir:=out
 
@@ -38,7 +40,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from unvail_model.clock import EventClock, ros_time_ns, run_span
+from unvail_model.clock import EventClock, run_span
 from unvail_model.metrics import EventRecord, FrameMetrics, RunMetrics
 from unvail_model.orbit import HOVER
 from unvail_model.output import FramesWriter
@@ -53,7 +55,9 @@ from unvail_ros.sim_time import ClockOut, ClockSetter
 
 from . import checks
 from .faults import EXIT_INCONSISTENT, EXIT_NODE_LOST, EXIT_NOT_READY, FaultWatch
+from .lookahead import Lookahead
 from .matching import ReadyWait, missing_matches
+from .mirror import UeMirror
 from .parameters import declare_bs_parameters
 from .recording import RecorderConfirmation
 from .session import SessionEnd, ask_policy, restore, session_record
@@ -62,7 +66,7 @@ __all__ = ["BsNode", "RunStatus", "main", "EXIT_NOT_READY", "EXIT_NODE_LOST",
            "EXIT_INCONSISTENT"]
 
 
-class BsNode(GraphNode):
+class BsNode(Lookahead, GraphNode):
     """Drives the lockstep graph. ``done`` completes when every run has ended."""
 
     def __init__(self, *, node_name: str = "bs", context: Context | None = None,
@@ -94,7 +98,7 @@ class BsNode(GraphNode):
         self._attempts = 1      # attempt of the current run (1 + re-runs after faults)
         #: Answers dropped because they were not the ones awaited: of an older attempt, of
         #: another event, or repeated (docs/faults.md). Logged at each re-run and at the end.
-        self.stale = {"bsr": 0, "relay": 0}
+        self.stale = {"arrivals": 0, "bsr": 0, "uplink": 0, "relay": 0}
         self._stale_logged = 0
         self._resume_attempt = 0   # a resumed BS: the attempt its predecessor had begun
         self._trace_start = 0   # len(trace) when the current attempt started
@@ -111,6 +115,11 @@ class BsNode(GraphNode):
                                        ).unpacker(("run", "attempt", "event", "queue_length",
                                                    "dropped", "generated", "sector",
                                                    "next_arrival"))
+        self._unpack_uplink = RecordCodec(topics.Record(
+            topics.uplink_topic(0), topics.UPLINK_FIELDS)).unpacker(
+                ("run", "attempt", "event", "has_packet", "service_demand"))
+        self._unpack_arrivals = RecordCodec(topics.Record(
+            topics.arrivals_topic(0), topics.ARRIVALS_FIELDS)).unpacker()
         self._pack_x2 = RecordCodec(topics.Record(topics.X2, topics.x2_fields(n))).packer()
         self._unpack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)
                                          ).unpacker()
@@ -128,31 +137,39 @@ class BsNode(GraphNode):
         self._init_scene()
         # The BS is the time reference: it sets its own clock to each /clock it publishes.
         self._set_clock = ClockSetter(self)
-        # The BS's view of the UEs, as decoded (floats): each buffer's length (the last BSR's,
-        # minus the packets relayed since), sector and announced next arrival; the drops
-        # reported at the current event and how many polled UEs have not reported yet.
+        # The BS's mirror of the UEs (unvail_bs.mirror), and what the X2 says of them (floats):
+        # each buffer's length, sector; the drops at the current event's arrivals.
+        self._mirrors = [UeMirror(s, i) for i in range(n)]
         self._queue = [0.0] * n
         self._sectors = [0.0] * n
-        self._next_arrival = [0.0] * n
         self._dropped = 0.0
-        # Polled UEs yet to report at the current event; 0: the X2 is out, the relay is
-        # awaited; -1: no event in progress (a relay now is not an answer: dropped).
+        # UEs whose announcement of the frame is awaited at the current event; 0: the X2 is
+        # out, the relay is awaited; -1: no event in progress (a relay now is dropped).
         self._waiting = -1
-        self._answered = [True] * n   # whether each UE polled at this event has reported
+        self._answered = [True] * n   # whether each UE's announcement is in
+        #: a run whose last relay is in, while some answer of it is not checked yet: its end
+        #: reason (it ends once ``unconfirmed()`` is 0)
+        self.settling: str | None = None
         self._epf = s.events_per_frame
         #: (run, attempt, frame, event, time) of the event in progress
         self._index: tuple[int, int, int, int, float] = (0, 0, 0, 0, 0.0)
         # What the last relay of this attempt said (the checks of on_relay): served UE, UAV
         # sector and battery; ``_last_ue`` None before the attempt's first relay.
         self._last_ue: float | None = None
-        self._last_sector = 0.0
-        self._last_battery = 0.0
+        self._last_sector = self._last_battery = 0.0
         self._bsr_subs = [
             self.create_subscription(fma, topics.bsr_topic(i), self._make_bsr_cb(i),
                                      PROTOCOL_QOS, raw=True) for i in range(n)]
-        self._bsr_callbacks = [sub.callback for sub in self._bsr_subs]
         self._relay_sub = self.create_subscription(fma, topics.RELAY, self.on_relay,
                                                    PROTOCOL_QOS, raw=True)
+        self._arrivals_subs = [
+            self.create_subscription(fma, topics.arrivals_topic(i), self._make_arrivals_cb(i),
+                                     PROTOCOL_QOS, raw=True) for i in range(n)]
+        self._uplink_subs = [
+            self.create_subscription(fma, topics.uplink_topic(i), self._make_uplink_cb(i),
+                                     PROTOCOL_QOS, raw=True) for i in range(n)]
+        self._callbacks = [(sub, sub.callback) for sub in (
+            *self._bsr_subs, *self._arrivals_subs, *self._uplink_subs, self._relay_sub)]
         # The nodes' heartbeats (unvail_ros.alive) and answer topics: how the BS knows they
         # live and whether they were restarted (unvail_bs.faults).
         answers = {f"ue_{i}": sub for i, sub in enumerate(self._bsr_subs)}
@@ -273,10 +290,13 @@ class BsNode(GraphNode):
         self._event_clock = EventClock(s, run, s.frames)
         self._metrics = RunMetrics(run, s.packet_length)
         self._ue_dropped[:] = [0.0] * self.n
-        # The mirror of the UEs starts empty: a run starts with empty buffers (every UE is
-        # polled and awaited at event 0, so nothing of the run before is used).
+        # The mirror of the UEs starts empty: a run starts with empty buffers (every UE
+        # announces its packets at event 0, so nothing of the run before is used).
+        sectors = s.sectors_for_run(run)
+        for i, mirror in enumerate(self._mirrors):
+            mirror.start(float(sectors[i]))
         self._queue[:] = [0.0] * self.n
-        self._last_ue = None
+        self._last_ue, self.settling = None, None
         if self._recording is not None:
             self._recording.begin(run, self._attempts)
         if self._writer is not None:
@@ -286,82 +306,6 @@ class BsNode(GraphNode):
         self._pacer.first_event()
 
     # The callbacks below run once or more per event: bound C calls, few attribute lookups.
-    def _publish_event(self) -> None:
-        c = self._event_clock
-        assert c is not None
-        run, event, t = c.run, c.event, c.time
-        frame = event // self._epf
-        attempt = self._attempts
-        self._index = (run, attempt, frame, event, t)
-        ns = ros_time_ns(run, t, self._span)
-        self._set_clock(ns)
-        self.clock_out(event, ns)
-        self._dropped = 0.0
-        period = self.telemetry_period
-        na = self._next_arrival
-        if event % self._epf == 0:
-            polled: list[int] | range = range(self.n)
-            awaited: list[int] | range = polled
-            report_pose = 1.0 if period and event % period == 0 else 0.0
-        elif period and event % period == 0:
-            # Every UE is polled for its position, but only the BSRs of the UEs whose buffer
-            # can have changed are waited for: the others' equal what the BS knows (their
-            # BSRs still go out, to the bag, and are dropped here as answered).
-            polled, report_pose = range(self.n), 1.0
-            awaited = [i for i in polled if na[i] < t]
-        else:
-            awaited = polled = [i for i in range(self.n) if na[i] < t]
-            report_pose = 0.0
-        pack, send, answered = self._pack_poll, self._send_poll, self._answered
-        self._waiting = len(awaited)
-        for i in awaited:
-            answered[i] = False
-        for i in polled:
-            send[i](pack(run, attempt, frame, event, t, i, report_pose))
-        if not awaited:  # no buffer can have changed: the X2 information is current
-            self._send_x2(self._pack_x2(run, attempt, frame, event, t, self.n, *self._queue,
-                                        *self._sectors, 0.0))
-
-    def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
-        unpack, n = self._unpack_bsr, self.n
-        queue, sectors, next_arrival = self._queue, self._sectors, self._next_arrival
-        answered = self._answered
-        ue_dropped = self._ue_dropped
-        stale = self.stale
-        limit = float(self.scenario.queue_limit)
-        per_frame = float(self.scenario.packets_per_frame)
-        restarted, key = self._watch.restarted, f"ue_{i}"
-
-        def on_bsr(data: bytes) -> None:
-            run_f, attempt, event_f, q, dropped, generated, sector, na = unpack(data)
-            index = self._index
-            if event_f != index[3] or attempt != index[1] or run_f != index[0]:
-                # Not an answer to this event's poll: of an aborted attempt (late, or history
-                # a process is handed), or late (docs/faults.md).
-                stale["bsr"] += 1
-                return
-            if answered[i] or restarted(key):   # not awaited (a poll for the position
-                return                              # only), repeated, or of a new process
-            # What an answer of this UE must be, from what the BS knows (the mirror): the
-            # queue only grows between polls (arrivals), and only to the limit, full when it
-            # drops; every frame adds packets_per_frame packets; the sector stays.
-            t = index[4]
-            if q < queue[i] or q > limit or (dropped > 0 and q != limit) or na < t or \
-                    generated != (index[2] + 1) * per_frame or \
-                    (event_f != 0 and sector != sectors[i]):
-                self._inconsistent(f"ue_{i}", topics.bsr_topic(i), checks.bsr_detail(
-                    q, dropped, generated, sector, na, queue[i], limit,
-                    (index[2] + 1) * per_frame, sectors[i], t))
-                return
-            queue[i], sectors[i], next_arrival[i] = q, sector, na
-            answered[i] = True
-            self._dropped += dropped
-            ue_dropped[i] += dropped
-            self._waiting -= 1
-            if self._waiting == 0:
-                self._send_x2(self._pack_x2(*self._index, n, *queue, *sectors, self._dropped))
-        return on_bsr
-
     def on_relay(self, data: bytes) -> None:
         (run, attempt, frame_f, event_f, t, ue, move, active, before, sector, distance,
          delivered, demand, service, energy, switched, battery) = self._unpack_relay(data)
@@ -373,13 +317,14 @@ class BsNode(GraphNode):
         if self._watch.restarted("uav"):   # the answer of a new UAV process: not taken
             return
         was_delivered = delivered > 0.5
-        # What the relay must be: a packet exactly when the served UE's buffer (the mirror,
-        # exact at the X2) is not empty; the UAV's active UE, sector and battery continue
-        # from its last relay (the battery less this event's energy).
+        # What the relay must be: the served UE's head packet (the mirror's, which the X2
+        # said) exactly when its buffer is not empty; the UAV's active UE, sector and battery
+        # continue from its last relay (the battery less this event's energy).
         k = int(ue)
         last = self._last_ue
         if not (0 <= ue < self.n and k == ue) or was_delivered != (self._queue[k] >= 1.0) or \
-                (was_delivered and demand <= 0.0) or (last is not None and (
+                (was_delivered and demand != self._mirrors[k].head_demand) or \
+                (last is not None and (
                     active != last or before != self._last_sector or
                     battery != max(0.0, self._last_battery - energy))):
             self._inconsistent("uav", topics.RELAY, checks.relay_detail(
@@ -398,8 +343,16 @@ class BsNode(GraphNode):
                 int(run), frame, int(event_f), t, tuple(map(int, self._queue)), int(active),
                 int(before), k, int(move), int(sector), int(distance), was_delivered,
                 demand, service, energy, battery, dropped))
+        mirrors = self._mirrors
+        mirrors[k].served(event_f, was_delivered)   # its uplink is checked when it comes
         if was_delivered:  # the UE's buffer lost its head packet
             self._queue[k] -= 1.0
+        for j, other in enumerate(mirrors):
+            if j != k and other.uplink.early:   # an uplink of a UE the UAV did not serve
+                e = int(min(other.uplink.early))
+                self._inconsistent(f"ue_{j}", topics.uplink_topic(j), f"uplink of event {e}: "
+                                   f"UE {j} answered a grant; the relay served UE {k}", e)
+                return
         c.advance(service if was_delivered else self._decision_delay)
         closed = m.add_event(frame, dropped, was_delivered, service, energy, switched > 0.5,
                              move != HOVER, battery, c.time)
@@ -417,10 +370,10 @@ class BsNode(GraphNode):
         else:
             self._pacer.next_event()
 
-    def _inconsistent(self, key: str, topic: str, detail: str) -> None:
-        """An answer that cannot be right at this event: a detected fault. Logged with node,
-        run, frame and event, and handled as a lost node is (hold, re-run)."""
-        self._watch.inconsistent(key, topic, detail)
+    def _inconsistent(self, key: str, topic: str, detail: str,
+                      event: int | None = None) -> None:
+        """An answer that cannot be right (of this event, or ``event``): a detected fault."""
+        self._watch.inconsistent(key, topic, detail, event)
 
     # -- scene and diagnostics (unvail_ros.scene) ---------------------------------------------
     def _init_scene(self) -> None:
@@ -468,11 +421,19 @@ class BsNode(GraphNode):
     def recorder_watched(self) -> bool:
         return self._recording is not None and self._recording.watched()
 
-    def _end_run(self, reason: str, recorded: bool = False) -> None:
+    def _end_run(self, reason: str, recorded: bool = False, checked: bool = False) -> None:
         c, m = self._event_clock, self._metrics
         assert c is not None and m is not None
         # A run cut short keeps its finished frames only; a partial frame is not a row.
         finished = reason in ("completed", "battery_depleted")
+        if finished and not (checked or recorded or self.stop_requested) and \
+                self.unconfirmed():
+            # The run's last relay is in; it ends once every BSR and uplink of it agreed with
+            # the mirror (unvail_bs.mirror: they are checked, not waited for, as they come).
+            self._waiting = -1
+            self.settling = reason
+            return
+        self.settling = None
         if finished and not recorded and self._recording is not None and \
                 self._recording.watched():
             # The run's last relay is in; it ends once the recorder holds all of it (FaultWatch
@@ -503,7 +464,7 @@ class BsNode(GraphNode):
     # -- faults (unvail_bs.faults) ---------------------------------------------------------------
     def _hold_graph(self, discard: Callable[[bytes], None]) -> None:
         """Hold the lockstep: the protocol callbacks drop what arrives from now on."""
-        for sub in (*self._bsr_subs, self._relay_sub):
+        for sub, _ in self._callbacks:
             sub.callback = discard
 
     def _rerun(self) -> None:
@@ -518,9 +479,8 @@ class BsNode(GraphNode):
             del self.trace[self._trace_start:]
         if self.on_rerun is not None:
             self.on_rerun(run)
-        for sub, cb in zip(self._bsr_subs, self._bsr_callbacks, strict=True):
+        for sub, cb in self._callbacks:
             sub.callback = cb
-        self._relay_sub.callback = self.on_relay
         self._attempts += 1
         self._start_run(run)
 
@@ -570,16 +530,19 @@ class BsNode(GraphNode):
             extra=self._summary_extra())
 
     def _summary_extra(self) -> dict[str, Any]:
-        return session_record(self._run, self._attempts, self.stale, self._watch.detected,
-                              [s.run for s in self._restored] if self.resume else None)
+        out = session_record(self._run, self._attempts, self.stale, self._watch.detected,
+                             [s.run for s in self._restored] if self.resume else None)
+        # the lockstep's critical path, counted (unvail_bs.lookahead): benchmarks/processes.py
+        out["lockstep"] = {"events": self.events_published, "sequential_hops": self.hops}
+        return out
 
     def _log_stale(self, what: str) -> None:
         total = sum(self.stale.values())
         if total > self._stale_logged:
             self.get_logger().info(
-                f"{what}: dropped {total - self._stale_logged} stale answers (BSRs and relays "
-                f"of another attempt or event; {self.stale['bsr']} BSRs and "
-                f"{self.stale['relay']} relays in all)")
+                f"{what}: dropped {total - self._stale_logged} stale answers (of another "
+                f"attempt or event; in all: " + ", ".join(f"{v} {k}" for k, v in
+                                                         self.stale.items()) + ")")
             self._stale_logged = total
 
     def close(self) -> None:

@@ -80,6 +80,9 @@ class WatchedBs(Protocol):
     statuses: list[Any]
     _index: tuple[int, int, int, int, float]
     _waiting: int
+    settling: str | None
+    _mirrors: list[Any]
+    scenario: Any
     _answered: list[bool]
     _attempts: int
     _pacer: Any
@@ -93,7 +96,8 @@ class WatchedBs(Protocol):
     def recorder_watched(self) -> bool: ...
     def _hold_graph(self, discard: Callable[[bytes], None]) -> None: ...
     def _rerun(self) -> None: ...
-    def _end_run(self, reason: str, recorded: bool = False) -> None: ...
+    def _end_run(self, reason: str, recorded: bool = False, checked: bool = False) -> None: ...
+    def unconfirmed(self) -> int: ...
     def _lose_run(self, reason: str = ..., code: int = ...) -> None: ...
 
 
@@ -231,10 +235,15 @@ class FaultWatch:
         bs = self.bs
         if bs.confirming is not None:
             return "recorder", topics.RECORDER_PROGRESS
+        if bs.settling is not None:   # the run's answers not checked yet
+            missing = [i for i, m in enumerate(bs._mirrors) if m.unconfirmed()]
+            return (", ".join(f"ue_{i}" for i in missing),
+                    ", ".join(f"{topics.bsr_topic(i)} or {topics.uplink_topic(i)}"
+                              for i in missing))
         if bs._waiting > 0:
             missing = [i for i, ok in enumerate(bs._answered) if not ok]
             return (", ".join(f"ue_{i}" for i in missing),
-                    ", ".join(topics.bsr_topic(i) for i in missing))
+                    ", ".join(topics.arrivals_topic(i) for i in missing))
         return "uav", topics.RELAY
 
     def where(self, index: tuple[int, int, int, int, float] | None = None) -> str:
@@ -274,17 +283,22 @@ class FaultWatch:
             f"{self.rejoin_timeout:g} s for the node to come back, then re-runs run "
             f"{self.bs._index[0]} from its first event (or exits with code {EXIT_NODE_LOST}).")
 
-    def inconsistent(self, key: str, topic: str, detail: str) -> None:
-        """An answer of ``key`` on ``topic`` cannot be right at this event (a detected fault):
-        hold the graph and re-run, as after a lost node that came back."""
+    def inconsistent(self, key: str, topic: str, detail: str,
+                     event: int | None = None) -> None:
+        """An answer of ``key`` on ``topic`` cannot be right (a detected fault): hold the
+        graph and re-run, as after a lost node that came back. ``event``: the event the
+        answer is of (a check of an answer that came after the BS went on), else this one."""
         if not self.running or self.held:
             return
         peer = self.peers[key]
         peer.cause = f"answered inconsistently on {topic}"
         self._hold_now(peer, time.monotonic(), "inconsistent")
-        self.detected.append(("inconsistent", key, topic, self.where()))
+        run, attempt, _, _, t = self.bs._index
+        index = self.bs._index if event is None else (
+            run, attempt, event // self.bs.scenario.events_per_frame, event, t)
+        self.detected.append(("inconsistent", key, topic, self.where(index)))
         self.bs.get_logger().error(
-            f"{self.where()}: inconsistent answer of {peer.name}{self._node_names(topic)} on "
+            f"{self.where(index)}: inconsistent answer of {peer.name}{self._node_names(topic)} on "
             f"{topic}: {detail}. A detected fault: the BS holds the graph and re-runs run "
             f"{self.bs._index[0]} from its first event.")
 
@@ -308,7 +322,10 @@ class FaultWatch:
         if reason is not None and (bs.stop_requested or not bs.recorder_watched()):
             bs._end_run(reason, recorded=True)   # stopped: the run ends as it is
             return
-        snap = (bs._index, bs._waiting, len(bs.statuses), reason)
+        if bs.settling is not None and bs.stop_requested:
+            bs._end_run(bs.settling, checked=True)   # stopped: the run ends as it is
+            return
+        snap = (bs._index, bs._waiting, len(bs.statuses), reason, bs.unconfirmed())
         held_by_pacer = bool(getattr(bs._pacer, "held", getattr(bs._pacer, "_held", False)))
         if snap != self._snapshot or held_by_pacer:
             if self._stall_logged and snap != self._snapshot:

@@ -52,6 +52,10 @@ def missing_matches(node: Any, *, ue_count: int, extra: int, poll_pubs: Sequence
     for i, sub in enumerate(bsr_subs):
         if sub.get_publisher_count() < 1:
             missing.append(f"{topics.bsr_topic(i)}: UE {i} not publishing")
+    for i in range(ue_count):
+        name = topics.arrivals_topic(i)
+        if node.count_publishers(name) < 1 or node.count_subscribers(name) < 1 + extra:
+            missing.append(f"{name}: not matched")
     if relay_sub.get_publisher_count() < 1:
         missing.append(f"{topics.RELAY}: no UAV publishing")
     for i in range(ue_count):

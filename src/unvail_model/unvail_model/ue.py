@@ -25,7 +25,8 @@ class UeModel:
                  "next_arrival", "generated", "dropped", "frame")
 
     def __init__(self, *, ue_id: int, arrival_rate: float, sector: int, queue_limit: int,
-                 packets_per_frame: int, service_rate: float, rng: np.random.Generator) -> None:
+                 packets_per_frame: int, service_rate: float,
+                 rng: np.random.Generator | None) -> None:
         self.ue_id = ue_id
         self.arrival_rate = arrival_rate
         self.sector = sector
@@ -49,6 +50,9 @@ class UeModel:
     def start_frame(self, frame: int, frame_start: float) -> None:
         """Generate frame ``frame``'s packets, arriving from ``frame_start`` on."""
         rng = self._rng
+        if rng is None:
+            raise ValueError(f"UE {self.ue_id}: a mirror (rng None) follows announced packets "
+                             "(follow); it does not generate them")
         n = self.packets_per_frame
         times = np.cumsum(rng.exponential(1.0 / self.arrival_rate, n)) + frame_start
         demands = rng.exponential(1.0 / self.service_rate, n)
@@ -66,6 +70,28 @@ class UeModel:
         self.next_arrival = self._times[0] if self._times else math.inf
         self.generated += n
         self.frame = frame
+
+    def pending(self) -> tuple[list[float], list[float]]:
+        """The arrival times and service demands of the packets generated that have not
+        arrived yet, in arrival order (after ``start_frame``: what a UE announces to the BS,
+        ``follow`` on the BS's mirror)."""
+        return self._times[self._cursor:], self._demands[self._cursor:]
+
+    def follow(self, frame: int, times: list[float], demands: list[float]) -> None:
+        """Frame ``frame`` starts with the pending packets another ``UeModel`` announced
+        (``pending`` after its ``start_frame``) in place of generating them: a mirror of that
+        UE, exact as long as it is served exactly as the UE is."""
+        if len(times) != len(demands):
+            raise ValueError(f"{len(times)} arrival times and {len(demands)} demands")
+        self._times, self._demands, self._cursor = list(times), list(demands), 0
+        self.next_arrival = self._times[0] if self._times else math.inf
+        self.generated += self.packets_per_frame
+        self.frame = frame
+
+    @property
+    def head_demand(self) -> float:
+        """The service demand of the head packet; 0.0 if the queue is empty."""
+        return self.queue[0] if self.queue else 0.0
 
     def advance_to(self, t: float) -> int:
         """Enqueue every packet that arrived before ``t``; return how many were dropped."""

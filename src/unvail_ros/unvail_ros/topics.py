@@ -41,6 +41,10 @@ __all__ = [
     "grant_topic",
     "uplink_topic",
     "ue_pose_topic",
+    "arrivals_topic",
+    "ARRIVALS_FIELDS",
+    "ARRIVALS_SLOTS",
+    "x2_fields_before_lookahead",
     "BSR_FIELDS",
     "GRANT_FIELDS",
     "UPLINK_FIELDS",
@@ -123,14 +127,33 @@ def ue_pose_topic(ue: int) -> str:
     return f"/ue_{ue}/pose"
 
 
+def arrivals_topic(ue: int) -> str:
+    return f"/ue_{ue}/arrivals"
+
+
 #: Every protocol record starts with its index: the run, the run's **attempt** (1, raised by
 #: the BS each time it re-runs the run after a fault: a fencing token, docs/faults.md), the
 #: frame, the event and the simulated time. A node acts only on records of the newest attempt
 #: it has seen of a run; records of an older attempt are stale and dropped.
 INDEX = ("run", "attempt", "frame", "event", "time")
-POLL_FIELDS = (*INDEX, "ue", "report_pose")
+#: ``granted``: the grants of this attempt the UE got before this event (it handles the poll
+#: after them: a causal fence, since the grants come from the UAV).
+POLL_FIELDS = (*INDEX, "ue", "report_pose", "granted")
 BSR_FIELDS = (*INDEX, "ue", "queue_length", "dropped", "generated", "sector", "next_arrival")
-GRANT_FIELDS = (*INDEX, "ue", "move", "uav_sector")
+#: ``polled``: the polls of this attempt the UE got up to this event (it serves the grant
+#: after them; from the X2's ``polled_<k>``).
+GRANT_FIELDS = (*INDEX, "ue", "move", "uav_sector", "polled")
+#: Packets per ``/ue_<i>/arrivals`` record.
+ARRIVALS_SLOTS = 64
+#: At a frame's first event the UE announces the packets it has generated that have not
+#: arrived yet (``UeModel.pending``) and its sector: ``total`` packets, in arrival order,
+#: ``ARRIVALS_SLOTS``
+#: per record (``first``: the index of the record's first packet; ``count`` of its slots
+#: hold one, the others 0). The BS mirrors the UE's queue from them (``UeModel.follow``), so
+#: it knows every queue and head packet at every event without waiting for a BSR.
+ARRIVALS_FIELDS = (*INDEX, "ue", "sector", "first", "count", "total",
+                   *(f"arrival_time_{j}" for j in range(ARRIVALS_SLOTS)),
+                   *(f"service_demand_{j}" for j in range(ARRIVALS_SLOTS)))
 UPLINK_FIELDS = (*INDEX, "ue", "has_packet", "service_demand")
 RELAY_FIELDS = (*INDEX, "ue", "move", "active_ue", "uav_sector_before", "uav_sector",
                 "distance", "delivered", "service_demand", "service_time", "energy",
@@ -138,7 +161,17 @@ RELAY_FIELDS = (*INDEX, "ue", "move", "active_ue", "uav_sector_before", "uav_sec
 
 
 def x2_fields(ue_count: int) -> tuple[str, ...]:
-    """X2 scheduling information: every UE's BSR and sector, gathered by the BS."""
+    """X2 scheduling information: every UE's buffer status and sector, the service demand of
+    every head packet (0: an empty queue; the UAV relays the served UE's at once) and how
+    many polls of this attempt each UE got (the grant's causal fence)."""
+    return (*x2_fields_before_lookahead(ue_count),
+            *(f"head_demand_{i}" for i in range(ue_count)),
+            *(f"polled_{i}" for i in range(ue_count)))
+
+
+def x2_fields_before_lookahead(ue_count: int) -> tuple[str, ...]:
+    """The X2 record of bags recorded before the head demands (and, without ``attempt``,
+    before the attempts): a prefix of today's."""
     return (*INDEX, "ue_count", *(f"queue_length_{i}" for i in range(ue_count)),
             *(f"sector_{i}" for i in range(ue_count)), "dropped")
 
@@ -178,6 +211,7 @@ class Record:
 def protocol_topics(ue_count: int) -> list[Record]:
     """The lockstep topics, in the order an event uses them."""
     out = [Record(poll_topic(i), POLL_FIELDS) for i in range(ue_count)]
+    out += [Record(arrivals_topic(i), ARRIVALS_FIELDS) for i in range(ue_count)]
     out += [Record(bsr_topic(i), BSR_FIELDS) for i in range(ue_count)]
     out.append(Record(X2, x2_fields(ue_count)))
     out += [Record(grant_topic(i), GRANT_FIELDS) for i in range(ue_count)]

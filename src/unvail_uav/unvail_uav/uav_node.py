@@ -1,12 +1,13 @@
 """The UAV node: chooses the UE to serve with a pluggable policy and relays its packets.
 
-Subscribes the X2 scheduling information (``/x2/scheduling``: every UE's buffer status and
-sector), asks its policy for ``(ue, move)``, charges energy and moves (``unvail_model.UavModel``),
-grants the UE (``/ue_<k>/grant``), receives its packet (``/ue_<k>/uplink``) and relays it to the
-BS (``/uav/relay``). Publishes ``/uav/pose`` and ``/uav/battery`` every ``telemetry_period``
-events. The policy is the ``policy`` parameter (``expert``, ``bc`` or ``rl`` with
-``model_path``, or a baseline); any object with ``reset`` and ``decide`` plugs in without
-touching this node.
+Subscribes the X2 scheduling information (``/x2/scheduling``: every UE's buffer status, sector
+and head packet's service demand), asks its policy for ``(ue, move)``, charges energy and moves
+(``unvail_model.UavModel``), grants the UE (``/ue_<k>/grant``) and relays its head packet to the
+BS (``/uav/relay``) at once: the X2 already says its service demand, so the UE's packet
+(``/ue_<k>/uplink``, which the BS checks against the relay) is not waited for. Publishes
+``/uav/pose`` and ``/uav/battery`` every ``telemetry_period`` events. The policy is the
+``policy`` parameter (``expert``, ``bc`` or ``rl`` with ``model_path``, or a baseline); any
+object with ``reset`` and ``decide`` plugs in without touching this node.
 
     ros2 run unvail_uav uav_node --ros-args --params-file config/paper.yaml -p policy:=expert
 """
@@ -22,7 +23,7 @@ from unvail_model import rng as rngs
 from unvail_model.clock import run_span
 from unvail_model.errors import ConfigError
 from unvail_model.policy import Observation, Policy
-from unvail_model.uav import Action, UavModel
+from unvail_model.uav import UavModel
 from unvail_ros import topics
 from unvail_ros.alive import start_alive
 from unvail_ros.attempts import AttemptFence
@@ -72,20 +73,18 @@ class UavNode(GraphNode):
         self._decided = 0.0
         self.ue_sectors: tuple[int, ...] = ()
         self._initial_battery = 0.0
-        self._pending: tuple[float, float, float, float, float, int, Action] | None = None
         fma = topics.msg_class(topics.FLOAT64_MULTI_ARRAY)
         n = self.n
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
         x2 = topics.Record(topics.X2, topics.x2_fields(n))
         self._unpack_x2 = RecordCodec(x2).unpacker()
-        self._unpack_uplink = RecordCodec(topics.Record(
-            topics.uplink_topic(0), topics.UPLINK_FIELDS)).unpacker(
-                ("run", "attempt", "event", "ue", "has_packet", "service_demand"))
         self._pack_grant = RecordCodec(topics.Record(topics.grant_topic(0),
                                                      topics.GRANT_FIELDS)).packer()
         self._pack_relay = RecordCodec(topics.Record(topics.RELAY, topics.RELAY_FIELDS)).packer()
         self._queues = x2.span("queue_length", n)   # positions by name (topics.Record)
         self._sectors = x2.span("sector", n)
+        self._heads = x2.span("head_demand", n).start
+        self._polls = x2.span("polled", n).start
         self.grant_pubs = [self.create_publisher(fma, topics.grant_topic(i), PROTOCOL_QOS)
                            for i in range(n)]
         self.relay_pub = self.create_publisher(fma, topics.RELAY, PROTOCOL_QOS)
@@ -98,13 +97,10 @@ class UavNode(GraphNode):
         self._send_pose = raw_publish(self.pose_pub)
         self._send_battery = raw_publish(self.battery_pub)
         self.create_subscription(fma, topics.X2, self.on_x2, PROTOCOL_QOS, raw=True)
-        for i in range(n):
-            self.create_subscription(fma, topics.uplink_topic(i), self.on_uplink,
-                                     PROTOCOL_QOS, raw=True)
         # The clock follows the X2's times: no /clock message per event.
         self._set_time = RecordClock(self, self._span)
         self._alive = start_alive(self, topics.UAV_ALIVE)   # for the BS (faults)
-        self.fence = AttemptFence(self.get_logger(), "X2 and uplinks")
+        self.fence = AttemptFence(self.get_logger(), "X2 records")
         # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out
         from .human_hook import HumanHook
 
@@ -118,7 +114,6 @@ class UavNode(GraphNode):
         self.uav = UavModel(scenario=s, ue_sectors=sectors,
                             rng=rngs.stream(s.seed, run, rngs.BATTERY))
         self._initial_battery = self.uav.battery
-        self._pending = None
         self.policy.reset(s, sectors)
 
     def on_x2(self, data: bytes) -> None:
@@ -141,39 +136,26 @@ class UavNode(GraphNode):
                                               uav.sector, active, int(event_f)))
         if self._human is not None:
             self._human.decided(run_f, attempt, frame_f, event_f, t, k)
-        action = uav.act(k, m)
-        self._pending = (run_f, attempt, frame_f, event_f, t, active, action)
+        a = uav.act(k, m)
         self._send_grant[k](self._pack_grant(run_f, attempt, frame_f, event_f, t, k, m,
-                                             action.sector))
+                                             a.sector, v[self._polls + k]))
+        switched = 1.0 if a.switched else 0.0
+        if v[self._queues.start + k] >= 1.0:   # UE k's head packet, relayed
+            demand = v[self._heads + k]
+            self._send_relay(self._pack_relay(
+                run_f, attempt, frame_f, event_f, t, k, m, active, a.sector_before, a.sector,
+                a.distance, 1.0, demand, uav.service_time(demand, a.distance), a.energy,
+                switched, uav.battery))
+        else:   # an empty queue: nothing to relay
+            self._send_relay(self._pack_relay(
+                run_f, attempt, frame_f, event_f, t, k, m, active, a.sector_before, a.sector,
+                a.distance, 0.0, 0.0, 0.0, a.energy, switched, uav.battery))
         period = self.telemetry_period
         if period and event_f % period == 0:
             run = int(run_f)
-            self._send_pose(uav_pose(self.scenario, run, t, action.sector,
-                                     span=self._span))
+            self._send_pose(uav_pose(self.scenario, run, t, a.sector, span=self._span))
             self._send_battery(uav_battery(run, t, uav.battery, self._initial_battery,
                                            span=self._span))
-
-    def on_uplink(self, data: bytes) -> None:
-        run_u, attempt_u, event_u, ue_u, has_packet, demand = self._unpack_uplink(data)
-        pending, uav = self._pending, self.uav
-        if pending is None or pending[3] != event_u or pending[1] != attempt_u or \
-                pending[0] != run_u or pending[6].ue != ue_u or uav is None:
-            # Not the answer to the pending grant: a late uplink of an aborted attempt, or
-            # history a restarted UE is handed (docs/faults.md). Never relayed.
-            self.fence.drop()
-            return
-        run_f, attempt, frame_f, event_f, t, active, a = pending
-        self._pending = None
-        if has_packet > 0.5:
-            self._send_relay(self._pack_relay(
-                run_f, attempt, frame_f, event_f, t, a.ue, a.move, active, a.sector_before,
-                a.sector, a.distance, 1.0, demand, uav.service_time(demand, a.distance), a.energy,
-                1.0 if a.switched else 0.0, uav.battery))
-        else:
-            self._send_relay(self._pack_relay(
-                run_f, attempt, frame_f, event_f, t, a.ue, a.move, active, a.sector_before,
-                a.sector, a.distance, 0.0, demand, 0.0, a.energy, 1.0 if a.switched else 0.0,
-                uav.battery))
 
 
 def main(args: list[str] | None = None) -> None:

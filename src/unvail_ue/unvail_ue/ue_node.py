@@ -2,9 +2,14 @@
 
 Subscribes ``/ue_<i>/poll`` (the BS asks for a buffer status report at an event's time: enqueue
 the packets that arrived before it, report on ``/ue_<i>/bsr`` the queue length, the drops and
-the time of the next arrival) and ``/ue_<i>/grant`` (the UAV serves this UE: send the head packet
-on ``/ue_<i>/uplink``). Publishes ``/ue_<i>/pose`` when a poll asks for it (every
+the time of the next arrival; at a frame's first event, first announce the frame's packets on
+``/ue_<i>/arrivals``) and ``/ue_<i>/grant`` (the UAV serves this UE: send the head packet on
+``/ue_<i>/uplink``). Publishes ``/ue_<i>/pose`` when a poll asks for it (every
 ``telemetry_period`` events of the BS).
+
+Polls come from the BS and grants from the UAV, so one can overtake the other: each carries
+a causal fence (a poll the grants before it, a grant the polls up to it), and the UE handles a
+record only after those, holding it until then.
 
     ros2 run unvail_ue ue_node --ros-args --params-file config/paper.yaml -p ue_id:=3 \
         -r __node:=ue_3
@@ -12,6 +17,7 @@ on ``/ue_<i>/uplink``). Publishes ``/ue_<i>/pose`` when a poll asks for it (ever
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 from rclpy.context import Context
@@ -65,11 +71,11 @@ class UeNode(GraphNode):
         self._sector_override = sector
         self.model: UeModel | None = None
         self.mobility: UeMobility | None = None
-        # Events of the grants that took a packet since the last poll. At a telemetry event
-        # the BS does not wait for the BSR of a UE whose buffer cannot have changed, so in
-        # principle that event's grant could overtake its poll; the BSR then still reports
-        # the queue as it was at the poll (no arrivals happen between: the UE was not due).
-        self._pops: list[float] = []
+        # The causal fence (POLL_FIELDS' granted, GRANT_FIELDS' polled): the polls and grants
+        # of this attempt handled, and those held until the other kind catches up.
+        self._polls_done = self._grants_done = 0.0
+        self._held_polls: deque[tuple[float, ...]] = deque()
+        self._held_grants: deque[tuple[float, ...]] = deque()
         self.run = -1
         #: the attempt of ``run`` this UE is in (records of another one are stale)
         self.attempt = 0.0
@@ -81,18 +87,22 @@ class UeNode(GraphNode):
         # Codecs bound once: one C call to decode or encode a record (see unvail_ros.codec).
         self._unpack_poll = RecordCodec(topics.Record(
             topics.poll_topic(i), topics.POLL_FIELDS)).unpacker(
-                ("run", "attempt", "frame", "event", "time", "report_pose"))
+                (*topics.INDEX, "report_pose", "granted"))
         self._unpack_grant = RecordCodec(topics.Record(
-            topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker(topics.INDEX)
+            topics.grant_topic(i), topics.GRANT_FIELDS)).unpacker((*topics.INDEX, "polled"))
+        self._pack_arrivals = RecordCodec(topics.Record(
+            topics.arrivals_topic(i), topics.ARRIVALS_FIELDS)).packer()
         self._pack_bsr = RecordCodec(topics.Record(
             topics.bsr_topic(i), topics.BSR_FIELDS)).packer()
         self._pack_uplink = RecordCodec(topics.Record(
             topics.uplink_topic(i), topics.UPLINK_FIELDS)).packer()
         self.bsr_pub = self.create_publisher(fma, topics.bsr_topic(i), PROTOCOL_QOS)
+        self.arrivals_pub = self.create_publisher(fma, topics.arrivals_topic(i), PROTOCOL_QOS)
         self.uplink_pub = self.create_publisher(fma, topics.uplink_topic(i), PROTOCOL_QOS)
         self.pose_pub = self.create_publisher(topics.msg_class(topics.POINT_STAMPED),
                                               topics.ue_pose_topic(i), TELEMETRY_QOS)
         self._send_bsr = raw_publish(self.bsr_pub)
+        self._send_arrivals = raw_publish(self.arrivals_pub)
         self._send_uplink = raw_publish(self.uplink_pub)
         self._send_pose = raw_publish(self.pose_pub)
         self.create_subscription(fma, topics.poll_topic(i), self.on_poll, PROTOCOL_QOS, raw=True)
@@ -115,7 +125,9 @@ class UeNode(GraphNode):
         # the last event polled and granted in this attempt: a record of an event not after
         # it is one handed again (history given to a reader matched anew), never acted on
         self._polled, self._granted = 0.0, -1.0
-        self._pops.clear()
+        self._polls_done = self._grants_done = 0.0
+        self._held_polls.clear()
+        self._held_grants.clear()
         self.model = UeModel(ue_id=i, arrival_rate=self.arrival_rate, sector=self.sector,
                              queue_limit=s.queue_limit, packets_per_frame=s.packets_per_frame,
                              service_rate=s.service_rate,
@@ -124,10 +136,11 @@ class UeNode(GraphNode):
                                    cell_radius=s.cell_radius, sigma=s.mobility_sigma,
                                    rng=rngs.stream(s.seed, run, rngs.MOBILITY + i))
 
-    # The two callbacks run once per event or more: they keep to floats as decoded (run, frame
-    # and event are whole numbers; ``==`` and ``%`` treat 3.0 as 3) and bound C calls.
+    # The callbacks run once per event or more: they keep to floats as decoded (run, frame and
+    # event are whole numbers; ``==`` and ``%`` treat 3.0 as 3) and bound C calls.
     def on_poll(self, data: bytes) -> None:
-        run_f, attempt, frame_f, event_f, t, report_pose = self._unpack_poll(data)
+        v = self._unpack_poll(data)
+        run_f, attempt, event_f = v[0], v[1], v[3]
         if event_f == 0:   # an attempt's first record: enter it unless a newer one was seen
             if not self.fence.enter(run_f, attempt, (self._run_f, self.attempt)):
                 return
@@ -137,27 +150,46 @@ class UeNode(GraphNode):
             self.fence.drop()
             return
         self._polled = event_f
+        if v[6] > self._grants_done or self._held_polls:   # a grant before it is on its way
+            self._held_polls.append(v)
+        else:
+            self._poll(v)
+            self._release()
+
+    def _poll(self, v: tuple[float, ...]) -> None:
+        run_f, attempt, frame_f, event_f, t, report_pose = v[0], v[1], v[2], v[3], v[4], v[5]
         self._set_time(run_f, t)
         model = self.model
         assert model is not None
         if event_f % self._events_per_frame == 0:
             model.start_frame(int(frame_f), 0.0 if frame_f == 0 else t)
+            self._announce(run_f, attempt, frame_f, event_f, t, model)
         drops = model.advance_to(t)
-        queue_length = len(model.queue)
-        pops = self._pops
-        if pops:   # grants before this poll: of earlier events, or (late poll) of this or later
-            pops[:] = [e for e in pops if e >= event_f]
-            queue_length += len(pops)
         self._send_bsr(self._pack_bsr(run_f, attempt, frame_f, event_f, t, self.ue_id,
-                                      queue_length, drops, model.generated, model.sector,
+                                      len(model.queue), drops, model.generated, model.sector,
                                       model.next_arrival))
         if report_pose:
             assert self.mobility is not None
             x, y = self.mobility.advance_to(t)
             self._send_pose(ue_pose(int(run_f), t, x, y, span=self._span))
+        self._polls_done += 1.0
+
+    def _announce(self, run_f: float, attempt: float, frame_f: float, event_f: float, t: float,
+                  model: UeModel) -> None:
+        """``/ue_<i>/arrivals``: the packets generated that have not arrived yet."""
+        times, demands = model.pending()
+        total, slots = len(times), topics.ARRIVALS_SLOTS
+        for first in range(0, max(total, 1), slots):
+            chunk_t, chunk_d = times[first:first + slots], demands[first:first + slots]
+            pad = [0.0] * (slots - len(chunk_t))
+            self._send_arrivals(self._pack_arrivals(
+                run_f, attempt, frame_f, event_f, t, self.ue_id, model.sector, first,
+                len(chunk_t), total,
+                *chunk_t, *pad, *chunk_d, *pad))
 
     def on_grant(self, data: bytes) -> None:
-        run_f, attempt, frame_f, event_f, t = self._unpack_grant(data)
+        v = self._unpack_grant(data)
+        run_f, attempt, event_f = v[0], v[1], v[3]
         if attempt != self.attempt or run_f != self._run_f or self.model is None or \
                 event_f <= self._granted:
             # A grant of an aborted attempt: late, or history a restarted UE is handed by the
@@ -165,15 +197,31 @@ class UeNode(GraphNode):
             self.fence.drop()
             return
         self._granted = event_f
-        self._set_time(run_f, t)
-        demand = self.model.serve()
-        if demand is None:
-            self._send_uplink(self._pack_uplink(run_f, attempt, frame_f, event_f, t, self.ue_id,
-                                                0.0, 0.0))
+        if v[5] > self._polls_done or self._held_grants:   # a poll up to it is on its way
+            self._held_grants.append(v)
         else:
-            self._pops.append(event_f)
-            self._send_uplink(self._pack_uplink(run_f, attempt, frame_f, event_f, t,
-                                                self.ue_id, 1.0, demand))
+            self._grant(v)
+            self._release()
+
+    def _grant(self, v: tuple[float, ...]) -> None:
+        run_f, attempt, frame_f, event_f, t = v[0], v[1], v[2], v[3], v[4]
+        self._set_time(run_f, t)
+        assert self.model is not None
+        demand = self.model.serve()
+        self._send_uplink(self._pack_uplink(run_f, attempt, frame_f, event_f, t, self.ue_id,
+                                            0.0 if demand is None else 1.0, demand or 0.0))
+        self._grants_done += 1.0
+
+    def _release(self) -> None:
+        """Handle the held records whose fence is passed now, in causal order."""
+        polls, grants = self._held_polls, self._held_grants
+        while True:
+            if polls and polls[0][6] <= self._grants_done:
+                self._poll(polls.popleft())
+            elif grants and grants[0][5] <= self._polls_done:
+                self._grant(grants.popleft())
+            else:
+                return
 
 
 def main(args: list[str] | None = None) -> None:

@@ -267,6 +267,7 @@ class DirectBagWriter:
         rec = topics.Record
         self._poll = RecordCodec(rec(topics.poll_topic(0), topics.POLL_FIELDS)).encode
         self._bsr = RecordCodec(rec(topics.bsr_topic(0), topics.BSR_FIELDS)).encode
+        self._announce = RecordCodec(rec(topics.arrivals_topic(0), topics.ARRIVALS_FIELDS)).encode
         self._x2 = RecordCodec(rec(topics.X2, topics.x2_fields(n))).encode
         self._grant = RecordCodec(rec(topics.grant_topic(0), topics.GRANT_FIELDS)).encode
         self._uplink = RecordCodec(rec(topics.uplink_topic(0), topics.UPLINK_FIELDS)).encode
@@ -277,6 +278,7 @@ class DirectBagWriter:
         self._c_relay, self._c_fm = c[topics.RELAY], c[topics.FRAME_METRICS]
         self._c_poll = [c[topics.poll_topic(i)] for i in range(n)]
         self._c_bsr = [c[topics.bsr_topic(i)] for i in range(n)]
+        self._c_arrivals = [c[topics.arrivals_topic(i)] for i in range(n)]
         self._c_grant = [c[topics.grant_topic(i)] for i in range(n)]
         self._c_uplink = [c[topics.uplink_topic(i)] for i in range(n)]
         self._c_ue_pose = [c[topics.ue_pose_topic(i)] for i in range(n)]
@@ -286,6 +288,8 @@ class DirectBagWriter:
         self._sectors: tuple[int, ...] = ()
         self._mobility: list[UeMobility] = []
         self._arrivals: list[UeModel] = []
+        self._polls = [0.0] * n    # per UE, this run's polls so far (the grants' fence)
+        self._grants = [0.0] * n   # per UE, this run's grants so far (the polls' fence)
         self._initial_battery = 0.0
         # /scene and /diagnostics, as the BS publishes them (unvail_ros.scene)
         from unvail_ros.scene import SceneTracker
@@ -311,9 +315,10 @@ class DirectBagWriter:
                                      cell_radius=s.cell_radius, sigma=s.mobility_sigma,
                                      rng=rngs.stream(s.seed, run, rngs.MOBILITY + i))
                           for i in range(self.n)]
-        # The UEs' traffic, replayed from their own streams for the arrival times only (which
-        # do not depend on service): their next_arrival tells when the BS polls each UE.
+        # The UEs' traffic and queues, replayed from their own streams (the BS's mirror): their
+        # next_arrival tells when the BS polls each UE, their head packets what the X2 says.
         self._arrivals = make_ues(s, run, self._sectors)
+        self._polls, self._grants = [0.0] * self.n, [0.0] * self.n
         self._initial_battery = make_uav(s, run, self._sectors).battery
         self._ue_dropped = [0] * self.n
         self._frame, self._frame_dropped = -1, 0
@@ -335,14 +340,17 @@ class DirectBagWriter:
         # BS polls, UEs answer: BSR (queue length after the arrivals, next arrival), pose
         generated = (frame + 1) * self.scenario.packets_per_frame
         q, sectors = record.queue_lengths, self._sectors
+        polls, grants = self._polls, self._grants
         for i, ue in enumerate(self._arrivals):
-            if event % epf == 0:
-                ue.start_frame(frame, 0.0 if frame == 0 else t)
             if not (every or ue.next_arrival < t):
                 continue
-            ue.advance_to(t)
             write(self._c_poll[i], ns,
-                  self._poll((run, _ATTEMPT, frame, event, t, i, report_pose)))
+                  self._poll((run, _ATTEMPT, frame, event, t, i, report_pose, grants[i])))
+            polls[i] += 1.0
+            if event % epf == 0:   # the frame's packets, announced
+                ue.start_frame(frame, 0.0 if frame == 0 else t)
+                self._write_arrivals(i, ns, (run, _ATTEMPT, frame, event, t), ue)
+            ue.advance_to(t)
             write(self._c_bsr[i], ns, self._bsr(
                 (run, _ATTEMPT, frame, event, t, i, q[i], drops[i], generated, sectors[i],
                  ue.next_arrival)))
@@ -350,12 +358,17 @@ class DirectBagWriter:
                 x, y = self._mobility[i].advance_to(t)
                 write(self._c_ue_pose[i], ns, ue_pose(run, t, x, y, span=span))
         # BS: X2 scheduling information
+        ues = self._arrivals
         write(self._c_x2, ns, self._x2((run, _ATTEMPT, frame, event, t, self.n, *q, *sectors,
-                                        record.dropped)))
+                                        record.dropped, *(ue.head_demand for ue in ues),
+                                        *polls)))
         # UAV: grant, telemetry after the act
         k = record.ue
         write(self._c_grant[k], ns, self._grant((run, _ATTEMPT, frame, event, t, k, record.move,
-                                                 record.uav_sector)))
+                                                 record.uav_sector, polls[k])))
+        grants[k] += 1.0
+        if record.delivered:
+            ues[k].serve()
         if telemetry:
             write(self._c_uav_pose, ns, uav_pose(self.scenario, run, t, record.uav_sector,
                                                     span=span))
@@ -388,6 +401,17 @@ class DirectBagWriter:
                 record.uav_sector, k, record.delivered, record.battery))
             write(self._c_scene, ns, scene_bytes)
             write(self._c_diagnostics, ns, diagnostics)
+
+    def _write_arrivals(self, i: int, ns: int, index: tuple[float, ...], ue: UeModel) -> None:
+        """UE ``i``'s ``/ue_<i>/arrivals`` at a frame's first event (``UeNode._announce``)."""
+        times, demands = ue.pending()
+        total, slots = len(times), topics.ARRIVALS_SLOTS
+        for first in range(0, max(total, 1), slots):
+            chunk_t, chunk_d = times[first:first + slots], demands[first:first + slots]
+            pad = [0.0] * (slots - len(chunk_t))
+            self._write(self._c_arrivals[i], ns, self._announce(
+                (*index, i, ue.sector, first, len(chunk_t), total, *chunk_t, *pad, *chunk_d,
+                 *pad)))
 
     def frame(self, row: FrameMetrics) -> None:
         """Write a finished frame's ``/bs/frame_metrics`` (log time: its ``end_time``)."""

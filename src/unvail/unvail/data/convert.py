@@ -355,11 +355,12 @@ def _stream_bag(bag: _Bag, on_chunk: Callable[[int], None]) -> tuple[_Columns, _
     relay_spec = {"frame": (np.int32, "frame"), "ue": (np.int8, "ue"),
                   "move": (np.int8, "move"), "active_ue": (np.int8, "active_ue"),
                   "uav_sector_before": (np.int8, "uav_sector_before")}
-    # the layouts of this bag's records: today's, or (an older bag) without the attempt
-    choices = {t: (count, spec, (rec, _legacy(rec)))
-               for t, rec, count, spec in ((topics.X2, x2_record, bag.x2_count, x2_spec),
-                                           (topics.RELAY, relay_record, bag.relay_count,
-                                            relay_spec))}
+    # the layouts of this bag's records: today's, or an older bag's: X2 without the head
+    # demands and poll counts (before the lookahead), and without the attempt (before that)
+    before = topics.Record(topics.X2, topics.x2_fields_before_lookahead(n))
+    choices = {topics.X2: (bag.x2_count, x2_spec, (x2_record, before, _legacy(before))),
+               topics.RELAY: (bag.relay_count, relay_spec,
+                              (relay_record, _legacy(relay_record)))}
     chosen: dict[str, tuple[_Layout, _Columns]] = {}
     for path, summary in zip(bag.files, bag.summaries, strict=True):
         where = f"MCAP file {path}"
@@ -405,8 +406,7 @@ def _legacy(record: topics.Record) -> topics.Record:
 
 def _choose_record(records: tuple[topics.Record, ...], buf: np.ndarray,
                    offsets: np.ndarray) -> topics.Record:
-    """The record (today's, or the one before the attempt field) whose layout the bag's first
-    message of a topic has; today's if neither (its check then names the problem)."""
+    """The record (today's, or older) the bag's first message of a topic has, else today's."""
     for record in records:
         if _Layout(record, 1).matches(buf, offsets):
             return record
