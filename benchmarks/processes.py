@@ -22,11 +22,14 @@ Five measurements on the same scenario (default: the paper's, expert, default te
    beside the measured ones.
 
 Then the account: an event is a chain of messages each waiting for the one before, across
-processes. The BS waits for the BSRs of the UEs whose buffer can have changed (poll + BSR: 2
-hops, on the events that wait; the fraction is counted from a direct-engine bag of the same
-run), then X2 -> UAV, grant -> UE, uplink -> UAV, relay -> BS (4 hops, every event).
-``/clock`` (which no node process subscribes), poses, battery, frame metrics and the BSRs of
-UEs polled only for their positions are not waited for. Hops per event x one-way latency
+processes. The BS mirrors every UE's queue from each frame's announced arrivals
+(``unvail_bs.mirror``), so it waits for X2 -> UAV and relay -> BS (2 hops, every event) and,
+at a frame's first event, for poll -> UE and arrivals -> BS (2 more). The BS counts the hops
+it waits for (``summary.json``: ``lockstep``); that count is the figure used here. Beside it,
+the chain of the protocol before (poll + BSR on the events whose buffers could have changed,
+then X2, grant, uplink, relay: 4 + 2 x that fraction, counted from a direct-engine bag of the
+same run). ``/clock`` (which no node process subscribes), poses, battery, frame metrics, the
+BSRs and the uplinks (checks, not waits) are not waited for. Hops per event x one-way latency
 (half a round trip) is the time an event cannot go below with this protocol; the rest is the
 nodes' work. Per node process: CPU per event split into its main Python thread, Fast DDS's
 receive threads and its timer thread (``/proc/<pid>/task``), context switches, and the
@@ -50,6 +53,8 @@ from pathlib import Path
 from typing import Any
 
 PING, PONG = "/bench/ping", "/bench/pong"
+#: the BS's count of the hops it waited for (summary.json ``lockstep``), by measurement
+LOCKSTEP: dict[str, dict[str, int]] = {}
 
 
 # -- the two-process round trip ----------------------------------------------------------------
@@ -297,6 +302,7 @@ def measure_processes(config: Path, frames: int, telemetry: int, work: Path,
         return (f"not measured: the BS exited with {result.exit_code}: "
                 + " | ".join(log.lines[-3:]))
     summary = json.loads((out / "summary.json").read_text())
+    LOCKSTEP["one host"] = summary["lockstep"]
     return summary["events"], summary["wall_time"], "BS start-up excluded"
 
 
@@ -341,6 +347,7 @@ def measure_hosts(config: Path, frames: int, telemetry: int, work: Path, domain_
     if any(code != 0 for code in codes.values()):
         return f"not measured: exit codes {codes}"
     summary = json.loads((work / "bs" / "summary.json").read_text())
+    LOCKSTEP[_hosts_name(delay_ms)] = summary["lockstep"]
     return summary["events"], summary["wall_time"], \
         f"3 namespaces, {delay_ms:g} ms one way" if delay_ms else "3 namespaces"
 
@@ -536,13 +543,17 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"direct / separate processes: {direct / proc_rate:,.0f}x")
     if proc_rate and rtt_rate:
         hop_us = 1e6 / rtt_rate / 2
-        hops = 4 + 2 * fraction
+        counted = LOCKSTEP.get("one host", {})
+        hops = counted["sequential_hops"] / counted["events"] if counted.get("events") else 0.0
         event_us = 1e6 / proc_rate
         floor_us = hops * hop_us
         print(f"\nwhere an event's time goes (separate processes, {event_us:.0f} us/event):")
-        print(f"  sequential cross-process hops per event: 4 (X2, grant, uplink, relay) + 2 "
-              f"(poll, BSR) on the {100 * fraction:.0f} % of events that wait for a BSR = "
-              f"{hops:.2f}")
+        print(f"  sequential cross-process hops per event, counted by the BS: {hops:.3f} "
+              f"({counted.get('sequential_hops', 0):,} over {counted.get('events', 0):,} "
+              "events: X2 and relay at every event, poll and arrivals at a frame's first); "
+              f"the protocol before: 4 (X2, grant, uplink, relay) + 2 (poll, BSR) on the "
+              f"{100 * fraction:.0f} % of events that waited for a BSR = "
+              f"{4 + 2 * fraction:.2f}")
         print(f"  one hop (half a measured round trip): {hop_us:.0f} us -> {floor_us:.0f} us "
               f"per event in hops = {100 * floor_us / event_us:.0f} % of the event; "
               f"the protocol's ceiling {1e6 / floor_us:,.0f} events/s")
