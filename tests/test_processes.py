@@ -1,5 +1,6 @@
 """The graph as separate OS processes, started from the colcon-built executables the way
-``ros2 run`` starts them, gives the same frames.csv as the in-process graph."""
+``ros2 run`` starts them, gives the same frames.csv as the in-process graph, and waits for
+two sequential hops an event (four at a frame's first)."""
 
 from __future__ import annotations
 
@@ -70,4 +71,11 @@ def test_separate_processes_match_in_process_graph(
     in_process = tmp_path / "in_process"
     run_scenario(scenario, engine="graph", policy=ExpertPolicy(), out_dir=in_process)
     assert (out / "frames.csv").read_bytes() == (in_process / "frames.csv").read_bytes()
-    assert (out / "summary.json").exists()
+    # AND the BS waited for 2 sequential hops an event (X2, relay) and 2 more at each frame's
+    # first (poll, arrivals): its count, as benchmarks/processes.py reports it
+    import json
+
+    lockstep = json.loads((out / "summary.json").read_text())["lockstep"]
+    events = OVERRIDES["frames"] * OVERRIDES["events_per_frame"]
+    assert lockstep == {"events": events, "sequential_hops": 2 * events
+                        + 2 * OVERRIDES["frames"]}

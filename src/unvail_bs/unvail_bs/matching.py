@@ -67,6 +67,11 @@ def missing_matches(node: Any, *, ue_count: int, extra: int, poll_pubs: Sequence
                    topics.UAV_BATTERY, topics.SCENE, topics.DIAGNOSTICS]
         for i in range(ue_count):
             watched += [topics.bsr_topic(i), topics.ue_pose_topic(i)]
+        if node.count_publishers(topics.UAV_DECISION):
+            # a UAV flown by a person (policy human): who decided each event goes to the bag
+            # from the first event on (the UAV creates this writer before its heartbeat's,
+            # so it is known here before the UAV counts as alive)
+            watched.append(topics.UAV_DECISION)
         for name in watched:
             # The BS's own subscriptions count too (BSR, relay): add them.
             own = 1 if name == topics.RELAY or name.endswith("/bsr") else 0

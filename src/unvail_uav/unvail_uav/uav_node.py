@@ -99,12 +99,14 @@ class UavNode(GraphNode):
         self.create_subscription(fma, topics.X2, self.on_x2, PROTOCOL_QOS, raw=True)
         # The clock follows the X2's times: no /clock message per event.
         self._set_time = RecordClock(self, self._span)
-        self._alive = start_alive(self, topics.UAV_ALIVE)   # for the BS (faults)
-        self.fence = AttemptFence(self.get_logger(), "X2 records")
-        # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out
+        # policy `human` (issue 10): /uav/command and /uav/autopilot in, /uav/decision out;
+        # before the heartbeat's writer, so that the BS knows of /uav/decision by the time it
+        # sees the UAV alive (it then waits for a recorder to take it)
         from .human_hook import HumanHook
 
         self._human = HumanHook.attach(self, policy, n)
+        self._alive = start_alive(self, topics.UAV_ALIVE)   # for the BS (faults)
+        self.fence = AttemptFence(self.get_logger(), "X2 records")
 
     def _start_run(self, run: int, attempt: float, sectors: tuple[int, ...]) -> None:
         s = self.scenario
