@@ -138,9 +138,14 @@ class BsNode(Lookahead, GraphNode):
         # The BS is the time reference: it sets its own clock to each /clock it publishes.
         self._set_clock = ClockSetter(self)
         # The BS's mirror of the UEs (unvail_bs.mirror), and what the X2 says of them (floats):
-        # each buffer's length, sector; the drops at the current event's arrivals.
+        # each buffer's length, sector, head packet's service demand and polls in the attempt
+        # (kept as the mirror changes: the X2 is packed from these lists as they are); the
+        # drops at the current event's arrivals.
         self._mirrors = [UeMirror(s, i) for i in range(n)]
         self._queue = [0.0] * n
+        self._heads = [0.0] * n
+        self._polls = [0.0] * n
+        self._early_uplink = False   # an uplink came before its relay (checked at the relay)
         self._sectors = [0.0] * n
         self._dropped = 0.0
         # UEs whose announcement of the frame is awaited at the current event; 0: the X2 is
@@ -296,6 +301,9 @@ class BsNode(Lookahead, GraphNode):
         for i, mirror in enumerate(self._mirrors):
             mirror.start(float(sectors[i]))
         self._queue[:] = [0.0] * self.n
+        self._heads[:] = [0.0] * self.n
+        self._polls[:] = [0.0] * self.n
+        self._early_uplink = False
         self._last_ue, self.settling = None, None
         if self._recording is not None:
             self._recording.begin(run, self._attempts)
@@ -323,7 +331,7 @@ class BsNode(Lookahead, GraphNode):
         k = int(ue)
         last = self._last_ue
         if not (0 <= ue < self.n and k == ue) or was_delivered != (self._queue[k] >= 1.0) or \
-                (was_delivered and demand != self._mirrors[k].head_demand) or \
+                (was_delivered and demand != self._heads[k]) or \
                 (last is not None and (
                     active != last or before != self._last_sector or
                     battery != max(0.0, self._last_battery - energy))):
@@ -344,12 +352,20 @@ class BsNode(Lookahead, GraphNode):
                 int(before), k, int(move), int(sector), int(distance), was_delivered,
                 demand, service, energy, battery, dropped))
         mirrors = self._mirrors
-        mirrors[k].served(event_f, was_delivered)   # its uplink is checked when it comes
+        served = mirrors[k]
+        served.served(event_f, was_delivered)   # its uplink is checked when it comes
         if was_delivered:  # the UE's buffer lost its head packet
             self._queue[k] -= 1.0
-        for j, other in enumerate(mirrors):
-            if j != k and other.uplink.early:   # an uplink of a UE the UAV did not serve
-                e = int(min(other.uplink.early))
+            self._heads[k] = served.model.head_demand
+        if self._early_uplink:   # some uplink came before its relay: of the UE served?
+            self._early_uplink = False
+            for j, other in enumerate(mirrors):
+                if not other.uplink.early:
+                    continue
+                if j == k:   # the served UE's uplink of a later event (not asked for yet)
+                    self._early_uplink = True
+                    continue
+                e = int(min(other.uplink.early))   # an uplink of a UE the UAV did not serve
                 self._inconsistent(f"ue_{j}", topics.uplink_topic(j), f"uplink of event {e}: "
                                    f"UE {j} answered a grant; the relay served UE {k}", e)
                 return

@@ -28,6 +28,9 @@ class Lookahead:
 
     _mirrors: list[UeMirror]
     _queue: list[float]
+    _heads: list[float]
+    _polls: list[float]
+    _early_uplink: bool
     _sectors: list[float]
     _answered: list[bool]
     _ue_dropped: list[float]
@@ -73,23 +76,28 @@ class Lookahead:
             # for every UE's announcement of them (on_arrivals).
             self._dropped = 0.0
             self._waiting = self.n
+            polls = self._polls
             for i, m in enumerate(mirrors):
                 self._answered[i] = False
                 m.await_arrivals(float(frame))
                 granted = m.grants
                 m.poll(event, t, known=False)
+                polls[i] = m.polls
                 send[i](pack(run, attempt, frame, event, t, i, report_pose, granted))
             return
         # The mirror knows every buffer: poll the UEs a packet reached (and every UE at a
         # telemetry event, for its position); their BSRs are checked as they come.
         dropped = 0
+        queue, heads, polls = self._queue, self._heads, self._polls
         for i, m in enumerate(mirrors):
-            if report_pose or m.due(t):
+            if report_pose or m.model.next_arrival < t:   # m.due(t), inlined
                 granted = m.grants
                 drops = m.poll(event, t)
                 if drops:
                     dropped += drops
                     self._ue_dropped[i] += drops
+                q = m.model.queue
+                queue[i], heads[i], polls[i] = float(len(q)), q[0] if q else 0.0, m.polls
                 send[i](pack(run, attempt, frame, event, t, i, report_pose, granted))
         self._dropped = float(dropped)
         self._waiting = 0
@@ -101,12 +109,10 @@ class Lookahead:
     def _end_run(self, reason: str, recorded: bool = False, checked: bool = False) -> None: ...
 
     def _send_current_x2(self) -> None:
-        mirrors, queue = self._mirrors, self._queue
-        for i, m in enumerate(mirrors):
-            queue[i] = m.queue_length
-        self._send_x2(self._pack_x2(*self._index, self.n, *queue, *self._sectors,
-                                    self._dropped, *(m.head_demand for m in mirrors),
-                                    *(m.polls for m in mirrors)))
+        # _queue, _heads and _polls follow the mirrors (kept where they change: the polls,
+        # the announcements, the relays)
+        self._send_x2(self._pack_x2(*self._index, self.n, *self._queue, *self._sectors,
+                                    self._dropped, *self._heads, *self._polls))
 
     def _make_arrivals_cb(self, i: int) -> Callable[[bytes], None]:
         unpack, mirror, slots = self._unpack_arrivals, self._mirrors[i], topics.ARRIVALS_SLOTS
@@ -130,6 +136,8 @@ class Lookahead:
                 self._inconsistent(key, topics.arrivals_topic(i), str(err), err.event)
                 return
             self._sectors[i] = sector
+            q = mirror.model.queue
+            self._queue[i], self._heads[i] = float(len(q)), q[0] if q else 0.0
             self._answered[i] = True
             self._dropped += drops
             self._ue_dropped[i] += drops
@@ -139,35 +147,36 @@ class Lookahead:
         return on_arrivals
 
     def _make_bsr_cb(self, i: int) -> Callable[[bytes], None]:
-        unpack, answers = self._unpack_bsr, self._mirrors[i].bsr
-        return self._answer_cb(i, "bsr", topics.bsr_topic(i), lambda: answers,
-                               lambda data: (lambda v: (v[0], v[1], v[2], v[3:]))(unpack(data)))
+        return self._answer_cb(i, "bsr", topics.bsr_topic(i), self._unpack_bsr)
 
     def _make_uplink_cb(self, i: int) -> Callable[[bytes], None]:
-        unpack, answers = self._unpack_uplink, self._mirrors[i].uplink
-        return self._answer_cb(i, "uplink", topics.uplink_topic(i), lambda: answers,
-                               lambda data: (lambda v: (v[0], v[1], v[2], v[3:]))(unpack(data)))
+        return self._answer_cb(i, "uplink", topics.uplink_topic(i), self._unpack_uplink)
 
-    def _answer_cb(self, i: int, kind: str, topic: str, answers: Callable[[], Any],
-                   decode: Callable[[bytes], tuple[float, float, float, tuple[float, ...]]]
-                   ) -> Callable[[bytes], None]:
-        """A BSR or an uplink of UE ``i``: a check against the mirror (``unvail_bs.mirror``),
-        whenever it comes; never waited for."""
+    def _answer_cb(self, i: int, kind: str, topic: str,
+                   unpack: Callable[[bytes], tuple[float, ...]]) -> Callable[[bytes], None]:
+        """A BSR or an uplink of UE ``i`` (``unpack``: run, attempt, event, then the values
+        checked): a check against the mirror (``unvail_bs.mirror``), whenever it comes; never
+        waited for."""
         restarted, key, stale = self._watch.restarted, f"ue_{i}", self.stale
+        uplink = kind == "uplink"
+        answers = self._mirrors[i].uplink if uplink else self._mirrors[i].bsr
 
         def on_answer(data: bytes) -> None:
-            run_f, attempt, event_f, values = decode(data)
+            v = unpack(data)
             index = self._index
-            if attempt != index[1] or run_f != index[0] or event_f > index[3]:
+            event_f = v[2]
+            if v[1] != index[1] or v[0] != index[0] or event_f > index[3]:
                 stale[kind] += 1   # of an aborted attempt (late, or history it is handed)
                 return
             if restarted(key):   # of a new process: the graph is held
                 return
             try:
-                answers().answer(event_f, values)
+                answers.answer(event_f, v[3:])
             except Mismatch as err:
                 self._inconsistent(key, topic, str(err), err.event)
                 return
+            if uplink and answers.early:
+                self._early_uplink = True   # before its relay: on_relay checks whose it is
             if self.settling is not None and not self.unconfirmed():
                 self._end_run(self.settling, checked=True)
         return on_answer

@@ -80,6 +80,15 @@ class _Answers:
 
     def answer(self, event: float, got: tuple[float, ...]) -> None:
         """An answer came (of this UE's current attempt)."""
+        expected = self.expected
+        if expected:   # the usual case first: the answer the BS asked for first, known
+            e, want = expected[0]
+            if e == event and want is not None and event > self.checked:
+                expected.popleft()
+                if got != want:
+                    self._compare(event, want, got)
+                self.checked = event
+                return
         if event <= self.checked or event in self.early:
             self.stale += 1   # handed again (a reader matched anew is given history)
             return

@@ -154,7 +154,8 @@ class UeNode(GraphNode):
             self._held_polls.append(v)
         else:
             self._poll(v)
-            self._release()
+            if self._held_grants:   # grants held for this poll
+                self._release()
 
     def _poll(self, v: tuple[float, ...]) -> None:
         run_f, attempt, frame_f, event_f, t, report_pose = v[0], v[1], v[2], v[3], v[4], v[5]
@@ -201,7 +202,8 @@ class UeNode(GraphNode):
             self._held_grants.append(v)
         else:
             self._grant(v)
-            self._release()
+            if self._held_polls:   # polls held for this grant
+                self._release()
 
     def _grant(self, v: tuple[float, ...]) -> None:
         run_f, attempt, frame_f, event_f, t = v[0], v[1], v[2], v[3], v[4]
