@@ -51,7 +51,7 @@ class Lookahead:
     _span: int
     _epf: int
     telemetry_period: int
-    _set_clock: Callable[[int], None]
+    _set_clock: Any   # a unvail_ros.sim_time.ClockSetter
     clock_out: Callable[[int, int], None]
     _pack_poll: Callable[..., bytes]
     _send_poll: list[Callable[[bytes], None]]
