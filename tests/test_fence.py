@@ -154,3 +154,55 @@ def test_stale_answers_are_refused_and_wrong_ones_detected(context: Any) -> None
     direct = run_scenario(CFG, engine="direct", policy=ExpertPolicy(), trace=True)
     assert bs.trace == direct.trace
     assert bs.frames == direct.frames
+
+
+def test_an_uplink_for_a_grant_never_sent_is_detected(context: Any) -> None:
+    from rclpy.experimental import EventsExecutor
+
+    from unvail_bs.bs_node import BsNode
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+    from unvail_ros.node_main import spin_until_done
+
+    cfg = CFG.replace(frames=2)
+    forged_at = 250   # the first poll of UE ``UE`` from this event on, in attempt 1
+
+    class StrayUplinkUe(UeNode):
+        """Answers one poll of attempt 1 with its BSR and an uplink, as if it had a grant."""
+
+        stray_event = -1
+
+        def _poll(self, v: tuple[float, ...]) -> None:
+            super()._poll(v)
+            if v[1] == 1 and v[3] >= forged_at and self.stray_event < 0:
+                self.stray_event = int(v[3])
+                self._send_uplink(self._pack_uplink(v[0], v[1], v[2], v[3], v[4], self.ue_id,
+                                                    1.0, 12345.0))
+
+    # GIVEN the in-process graph with a UE that sends an uplink no grant asked for
+    bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
+    uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
+    ues = [(StrayUplinkUe if i == UE else UeNode)(
+        node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
+        for i in range(cfg.ue_count)]
+    bs.trace = []
+    executor = EventsExecutor(context=context)
+    try:
+        for n in (bs, uav, *ues):
+            executor.add_node(n)
+        # WHEN it runs
+        spin_until_done(executor, bs.done)
+    finally:
+        executor.shutdown()
+        for n in (bs, uav, *ues):
+            n.destroy_node()
+    # THEN the stray uplink was detected, named by its own event, and the run re-run once
+    stray = ues[UE].stray_event
+    assert stray >= forged_at
+    where = f"run 0 attempt 1 frame {stray // cfg.events_per_frame} event {stray}"
+    assert [(k, node, w) for k, node, _, w in bs._watch.detected] == [
+        ("inconsistent", f"ue_{UE}", where)]
+    assert bs.exit_code == 0 and [s.attempts for s in bs.statuses] == [2]
+    # AND the run is the direct engine's
+    direct = run_scenario(cfg, engine="direct", policy=ExpertPolicy(), trace=True)
+    assert bs.trace == direct.trace and bs.frames == direct.frames
