@@ -160,9 +160,9 @@ def test_an_uplink_for_a_grant_never_sent_is_detected(context: Any) -> None:
     from rclpy.experimental import EventsExecutor
 
     from unvail_bs.bs_node import BsNode
+    from unvail_ros.node_main import spin_until_done
     from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
-    from unvail_ros.node_main import spin_until_done
 
     cfg = CFG.replace(frames=2)
     forged_at = 250   # the first poll of UE ``UE`` from this event on, in attempt 1
