@@ -206,3 +206,56 @@ def test_an_uplink_for_a_grant_never_sent_is_detected(context: Any) -> None:
     # AND the run is the direct engine's
     direct = run_scenario(cfg, engine="direct", policy=ExpertPolicy(), trace=True)
     assert bs.trace == direct.trace and bs.frames == direct.frames
+
+
+def test_an_alive_ue_that_does_not_answer_makes_the_bs_re_run(context: Any) -> None:
+    from rclpy.experimental import EventsExecutor
+
+    from unvail_bs.bs_node import BsNode
+    from unvail_ros.node_main import spin_until_done
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+
+    cfg = CFG.replace(frames=2)
+
+    class SilentUe(UeNode):
+        """In attempt 1, says nothing of frame 1's packets (as if its announcement were lost
+        on the way); its heartbeats go on."""
+
+        silenced = 0
+
+        def _announce(self, run_f: float, attempt: float, frame_f: float, event_f: float,
+                      t: float, model: Any) -> None:
+            if (attempt, frame_f) == (1.0, 1.0):
+                self.silenced += 1
+                return
+            super()._announce(run_f, attempt, frame_f, event_f, t, model)
+
+    # GIVEN the in-process graph with a UE whose frame-1 announcement never comes, and short
+    # timeouts (an answer is due within 0.3 s; the BS waits 0.5 s more)
+    bs = BsNode(context=context, parameter_overrides=_parameters(
+        cfg, response_timeout=0.3, rejoin_timeout=0.5))
+    uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
+    ues = [(SilentUe if i == UE else UeNode)(
+        node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
+        for i in range(cfg.ue_count)]
+    bs.trace = []
+    executor = EventsExecutor(context=context)
+    try:
+        for n in (bs, uav, *ues):
+            executor.add_node(n)
+        # WHEN it runs
+        spin_until_done(executor, bs.done)
+    finally:
+        executor.shutdown()
+        for n in (bs, uav, *ues):
+            n.destroy_node()
+    # THEN the stall was detected, named by the UE and its topic, and the run re-run once
+    assert ues[UE].silenced == 1
+    where = f"run 0 attempt 1 frame 1 event {cfg.events_per_frame}"
+    assert [(k, node, topic, w) for k, node, topic, w in bs._watch.detected] == [
+        ("stalled", f"ue_{UE}", topics.arrivals_topic(UE), where)]
+    assert bs.exit_code == 0 and [s.attempts for s in bs.statuses] == [2]
+    # AND the run is the direct engine's
+    direct = run_scenario(cfg, engine="direct", policy=ExpertPolicy(), trace=True)
+    assert bs.trace == direct.trace and bs.frames == direct.frames

@@ -343,9 +343,26 @@ class FaultWatch:
                     f"for {stalled:.1f} s (response_timeout {self.response_timeout:g} s)")
             if stalled > self.response_timeout + self.rejoin_timeout:
                 key, topic = self.awaited()
+                quiet = self.peers.get(key.split(", ")[0])
+                if quiet is not None and quiet.alive and bs._attempts < bs.max_attempts:
+                    self.stalled(quiet, topic, stalled)
+                    return
                 self.give_up(key, topic, stalled,
                              f"{key} did not answer on {topic} for {stalled:.1f} s")
                 return
+
+    def stalled(self, peer: Peer, topic: str, waited: float) -> None:
+        """``peer`` is alive (its heartbeats come) but has not answered on ``topic`` for
+        ``waited`` s: a record lost on the way, or a node stuck. A detected fault: hold the
+        graph and re-run, as after a lost node that came back (the re-run's first record
+        rebuilds every node's state from the seed)."""
+        peer.cause = f"is alive but did not answer on {topic} for {waited:.1f} s"
+        self._hold_now(peer, time.monotonic(), "stalled")
+        self.detected.append(("stalled", peer.key, topic, self.where()))
+        self.bs.get_logger().error(
+            f"{self.where()}: {peer.name}{self._node_names(topic)} {peer.cause} (a record "
+            f"lost, or the node stuck). A detected fault: the BS holds the graph and re-runs "
+            f"run {self.bs._index[0]} from its first event.")
 
     # -- recovery ------------------------------------------------------------------------------
     def _tick_held(self, now: float) -> None:
@@ -365,7 +382,8 @@ class FaultWatch:
                 self.give_up(peer.key, peer.topic, now - since,
                              f"{peer.name} {peer.cause}; run {index[0]} had "
                              f"{bs._attempts} attempts (max_attempts = {bs.max_attempts})",
-                             index=index, reason=self._kind)
+                             index=index,
+                             reason="node_lost" if self._kind == "stalled" else self._kind)
                 return
             lost = [p.name for p in self.peers.values() if p.lost_at is not None]
             for p in self.peers.values():

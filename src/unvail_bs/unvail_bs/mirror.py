@@ -57,7 +57,11 @@ class _Answers:
 
     def expect(self, event: float, values: tuple[float, ...] | None) -> None:
         """An answer of ``event`` is due; ``values`` None: not known yet (``settle``)."""
-        if self.early and min(self.early) < event:   # an answer to nothing asked
+        early = self.early
+        if not early:   # the usual case: no answer came before it was asked for
+            self.expected.append((event, values))
+            return
+        if min(early) < event:   # an answer to nothing asked
             e = min(self.early)
             raise Mismatch(self.kind, int(e), f"an answer of event {e:g}, which asked for "
                                               "none of this UE")

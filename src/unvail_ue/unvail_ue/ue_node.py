@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
@@ -37,6 +38,9 @@ from unvail_ros.params import declare, declare_scenario, get
 from unvail_ros.qos import PROTOCOL_QOS, TELEMETRY_QOS
 from unvail_ros.sim_time import RecordClock
 from unvail_ros.telemetry import ue_pose
+
+#: seconds between the looks at held polls and grants (one held across two looks is logged)
+HELD_LOOK_S = 2.0
 
 __all__ = ["UeNode", "main"]
 
@@ -112,6 +116,12 @@ class UeNode(GraphNode):
         self._set_time = RecordClock(self, self._span)
         self._alive = start_alive(self, topics.ue_alive_topic(i))   # for the BS (faults)
         self.fence = AttemptFence(self.get_logger(), "polls and grants")
+        # A record held across two looks (HELD_LOOK_S apart) is said once in the log: what it
+        # waits for. Only a lost record or a fault holds one that long (the BS then re-runs).
+        self._held_seen: tuple[float, ...] | None = None
+        self._held_said: tuple[float, ...] | None = None
+        self.create_timer(HELD_LOOK_S, self._look_held,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
     def sector(self) -> int:
@@ -213,6 +223,22 @@ class UeNode(GraphNode):
         self._send_uplink(self._pack_uplink(run_f, attempt, frame_f, event_f, t, self.ue_id,
                                             0.0 if demand is None else 1.0, demand or 0.0))
         self._grants_done += 1.0
+
+    def _look_held(self) -> None:
+        polls, grants = self._held_polls, self._held_grants
+        head = polls[0] if polls else grants[0] if grants else None
+        if head is not None and head is self._held_seen and head is not self._held_said:
+            self._held_said = head
+            if polls and head is polls[0]:
+                what = (f"poll of event {int(head[3])} follows {int(head[6])} grant(s) of "
+                        f"the attempt; {int(self._grants_done)} came")
+            else:
+                what = (f"grant of event {int(head[3])} follows {int(head[5])} poll(s) of "
+                        f"the attempt; {int(self._polls_done)} came")
+            self.get_logger().warning(
+                f"run {self.run} attempt {int(self.attempt)}: held for over {HELD_LOOK_S:g} s: "
+                f"{what} ({len(polls)} poll(s), {len(grants)} grant(s) held)")
+        self._held_seen = head
 
     def _release(self) -> None:
         """Handle the held records whose fence is passed now, in causal order."""
