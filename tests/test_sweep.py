@@ -19,6 +19,7 @@ from unvail.sweeps.backends import LocalBackend, RayBackend, SerialBackend
 from unvail.sweeps.stats import summarise, t_interval, t_quantile
 from unvail.sweeps.sweep import build_spec, run_sweep
 from unvail.sweeps.sweep_cells import (
+    DEFAULT_LOADS,
     CellTask,
     PolicySpec,
     SweepError,
@@ -28,6 +29,7 @@ from unvail.sweeps.sweep_cells import (
     read_results,
     run_cell,
 )
+from unvail.sweeps.sweep_report import within_relative
 from unvail_model.config import ScenarioConfig
 from unvail_model.engine import run_direct
 from unvail_model.expert import expert_ue
@@ -79,12 +81,37 @@ def test_summary_pairs_runs_against_the_expert() -> None:
     assert e["difference"] == 0.0 and e["significant"] == 0
 
 
+def _target_row(expert: list[float], mine: list[float]) -> dict[str, Any]:
+    rows = [{"cell": "c", "rates": "paper", "load": 0.1, "policy": p, "run": i, "dropped": v}
+            for p, vs in (("expert", expert), ("learner", mine)) for i, v in enumerate(vs)]
+    return next(r for r in summarise(rows, ["expert", "learner"], ["dropped"])
+                if r["policy"] == "learner")
+
+
+def test_drops_target_where_the_expert_drops_nothing_is_none_either() -> None:
+    """At light load the expert drops nothing: the relative difference does not exist, and the
+    target is no drops in any run (not a cell that silently fails or passes)."""
+    none = _target_row([0, 0, 0, 0], [0, 0, 0, 0])
+    assert math.isnan(none["relative_difference"])
+    assert within_relative(none, 0.02) == (True, True)
+    one = _target_row([0, 0, 0, 0], [0, 0, 1, 0])          # one packet in one run
+    assert within_relative(one, 0.02) == (False, False)
+    # where the expert drops, the relative rule: +1 % by the mean, the interval past +2 %
+    close = _target_row([100, 100, 100, 100], [99, 103, 100, 102])
+    assert within_relative(close, 0.02) == (True, False)
+    assert within_relative(_target_row([100, 100, 100], [100, 101, 100]), 0.02) == (True, True)
+
+
 # -- the grid ---------------------------------------------------------------------------------
 def test_loads_and_policies_parse() -> None:
     assert parse_loads("0.5:1.5:0.125") == (0.5, 0.625, 0.75, 0.875, 1.0, 1.125, 1.25, 1.375,
                                             1.5)
     assert parse_loads("1") == (1.0,)
-    for bad in ("1:0:0.1", "0.5:1.5:0", "a", "-1", "1:2"):
+    # ranges and numbers joined by commas: sorted, each load once (0.5 is in both ranges)
+    assert parse_loads("1.5,0.1:0.5:0.2,0.5:1:0.25") == (0.1, 0.3, 0.5, 0.75, 1.0, 1.5)
+    assert parse_loads(DEFAULT_LOADS) == (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5,
+                                          0.625, 0.75, 0.875, 1.0, 1.125, 1.25, 1.375, 1.5)
+    for bad in ("1:0:0.1", "0.5:1.5:0", "a", "-1", "1:2", "0.1:0.5:0.1,x", ",", "0.5,0"):
         with pytest.raises(SweepError, match="--load"):
             parse_loads(bad)
     specs = parse_policies("max_queue,round_robin")

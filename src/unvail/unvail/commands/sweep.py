@@ -1,7 +1,7 @@
 """``unvail sweep``: every policy across loads and rate assignments, on paired runs, with
 95 % intervals (``unvail.sweeps.sweep``).
 
-    unvail sweep --config config/paper.yaml --load 0.5:1.5:0.125 --permutations 4 \\
+    unvail sweep --config config/paper.yaml --load 0.1:0.5:0.05,0.625:1.5:0.125 --permutations 4 \\
         --policies expert,max_queue,round_robin,bc:runs/bc,bc:runs/dag --seeds 20 \\
         --frames 50 --out runs/sweep [--backend local|ray|serial] [--address RAY_ADDRESS]
 
@@ -22,13 +22,14 @@ _DEFAULT_POLICIES = "expert,max_queue,round_robin,max_weight,nearest,proportiona
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..sweeps.backends import BACKENDS
-    from ..sweeps.sweep_cells import DEFAULT_FIRST_RUN, ENGINES
+    from ..sweeps.sweep_cells import DEFAULT_FIRST_RUN, DEFAULT_LOADS, ENGINES
 
     p.add_argument("--config", type=Path, default=None,
                    help="scenario parameter file (default: config/paper.yaml)")
-    p.add_argument("--load", default="0.5:1.5:0.125", metavar="START:STOP:STEP",
+    p.add_argument("--load", default=DEFAULT_LOADS, metavar="LOADS",
                    help="loads that scale every arrival rate: START:STOP:STEP (STOP "
-                        "included), a list a,b,c or one number (default 0.5:1.5:0.125)")
+                        "included), a number, or ranges and numbers joined by commas "
+                        f"(default {DEFAULT_LOADS})")
     p.add_argument("--permutations", type=int, default=4, metavar="P",
                    help="random reassignments of the configured rates to the UEs, besides "
                         "the configured order (default 4; drawn from the scenario seed)")

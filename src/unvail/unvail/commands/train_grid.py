@@ -1,6 +1,6 @@
 """``unvail train-grid``: one learner for every load (``unvail.pipeline.generalist``).
 
-    unvail train-grid --config config/paper.yaml --load 0.5:1.5 --runs 50 --frames 2 \\
+    unvail train-grid --config config/paper.yaml --load 0.1:1.5 --runs 50 --frames 2 \\
         --out runs/generalist
 
 Expert demonstrations and DAgger rounds drawn across loads and rate permutations (of the
@@ -24,8 +24,11 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="scenario parameter file (default: config/paper.yaml)")
-    p.add_argument("--load", default="0.5:1.5", metavar="LOW:HIGH",
-                   help="range of the load drawn per run (default 0.5:1.5)")
+    g = GridPlan()   # the defaults unvail reproduce trains its learner for every load with
+    low, high = (f"{x:g}" for x in g.load)
+    p.add_argument("--load", default=f"{low}:{high}", metavar="LOW:HIGH",
+                   help=f"range of the load drawn per run (default {low}:{high}: the sweep's "
+                        "default grid)")
     p.add_argument("--permutations", type=int, default=0, metavar="P",
                    help="fixed permutations of the configured rates added to the vectors "
                         "drawn from (default 0: every run permutes its vector anyway)")
@@ -65,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         low, high = (float(x) for x in args.load.split(":"))
     except ValueError as err:
-        raise UnvailError(f"--load {args.load!r}: give LOW:HIGH, as 0.5:1.5") from err
+        raise UnvailError(f"--load {args.load!r}: give LOW:HIGH, as 0.1:1.5") from err
     config = args.config or default_config()
     base = scenario_from_file(config)
     extra = [] if args.no_new_rates else new_rates_vectors(Path(config))

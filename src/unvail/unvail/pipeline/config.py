@@ -41,14 +41,14 @@ class GridPlan:
     paired runs of ``sweep_frames`` frames from the evaluation runs, in the direct engine.
     """
 
-    load: tuple[float, float] = (0.5, 1.5)
+    load: tuple[float, float] = (0.1, 1.5)
     runs: int = 50
     frames: int = 2
     dagger_rounds: int = 5
     dagger_runs: int = 50
     dagger_frames: int = 4
     dagger_epochs: int = 3
-    sweep_loads: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
+    sweep_loads: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
     sweep_permutations: int = 0
     sweep_seeds: int = 20
     sweep_frames: int = 5

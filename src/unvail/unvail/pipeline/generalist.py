@@ -48,7 +48,7 @@ class ScenarioDistribution:
 
     base: ScenarioConfig
     vectors: tuple[RatesVector, ...]
-    load_low: float = 0.5
+    load_low: float = 0.1
     load_high: float = 1.5
 
     def __post_init__(self) -> None:

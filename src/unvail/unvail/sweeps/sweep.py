@@ -38,6 +38,7 @@ from unvail_model.output import write_atomic, write_json_atomic
 from .stats import SUMMARY_COLUMNS, summarise
 from .sweep_cells import (
     DEFAULT_FIRST_RUN,
+    DEFAULT_LOADS,
     ENGINES,
     RESULT_COLUMNS,
     Cell,
@@ -272,7 +273,7 @@ def write_tables(spec: SweepSpec, out: Path, cells: Sequence[CellResult]) -> dic
     return files
 
 
-def build_spec(*, config: str | Path, loads: str | Sequence[float] = "0.5:1.5:0.125",
+def build_spec(*, config: str | Path, loads: str | Sequence[float] = DEFAULT_LOADS,
                permutations: int = 4, new_rates: bool | Sequence[Path] | None = None,
                policies: str | Sequence[str] = "expert", seeds: int = 20,
                first_run: int = DEFAULT_FIRST_RUN, frames: int = 50,

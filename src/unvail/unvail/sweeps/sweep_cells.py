@@ -44,6 +44,7 @@ from ..runs.evaluate import AgreementPolicy
 
 __all__ = [
     "SweepError",
+    "DEFAULT_LOADS",
     "DEFAULT_FIRST_RUN",
     "ENGINES",
     "RESULT_COLUMNS",
@@ -170,29 +171,42 @@ def parse_policies(text: str | Sequence[str]) -> list[PolicySpec]:
     return out
 
 
+# The default grid of loads: light load to twice the overload, finer where the regime changes
+# (the expert drops nothing up to 0.4 on the paper's rates, 3.9 packets a frame at 0.45, 9.7 at
+# 0.5) and coarser beyond.
+DEFAULT_LOADS = "0.1:0.5:0.05,0.625:1.5:0.125"
+
+
 def parse_loads(text: str) -> tuple[float, ...]:
-    """``START:STOP:STEP`` (STOP included), ``a,b,c`` or one number -> the loads.
+    """Loads from a comma-separated list of items, each ``START:STOP:STEP`` (STOP included) or
+    one number: ``0.1:0.5:0.05,0.625:1.5:0.125`` is a fine grid where the regime changes and a
+    coarser one beyond; ``0.5,1,1.5``; ``1``. The loads come out sorted, each once.
 
     Values are rounded to 10 decimals so that ``0.5:1.5:0.125`` gives exactly 0.5, 0.625, ..."""
+    loads: list[float] = []
     try:
-        if ":" in text:
-            parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
-            start, stop, step = parts
-            if step <= 0 or stop < start:
-                raise ValueError
-            n = math.floor((stop - start) / step + 1e-9) + 1
-            loads = [round(start + i * step, 10) for i in range(n)]
-        else:
-            loads = [round(float(x), 10) for x in text.split(",") if x.strip()]
+        for item in (x.strip() for x in text.split(",")):
+            if not item:
+                continue
+            if ":" in item:
+                parts = [float(x) for x in item.split(":")]
+                if len(parts) != 3:
+                    raise ValueError
+                start, stop, step = parts
+                if not step > 0 or stop < start:
+                    raise ValueError
+                n = math.floor((stop - start) / step + 1e-9) + 1
+                loads.extend(round(start + i * step, 10) for i in range(n))
+            else:
+                loads.append(round(float(item), 10))
     except ValueError as err:
         raise SweepError(f"--load {text!r}: give START:STOP:STEP with STEP > 0 and "
-                         "STOP >= START (0.5:1.5:0.125), a list (0.5,1,1.5) or a number"
+                         "STOP >= START (0.5:1.5:0.125), a list (0.5,1,1.5), a number, or "
+                         "ranges and numbers joined by commas (0.1:0.5:0.05,0.625:1.5:0.125)"
                          ) from err
     if not loads or any(not (v > 0 and math.isfinite(v)) for v in loads):
         raise SweepError(f"--load {text!r}: every load must be a number > 0")
-    return tuple(dict.fromkeys(loads))
+    return tuple(sorted(set(loads)))
 
 
 @dataclass(frozen=True)

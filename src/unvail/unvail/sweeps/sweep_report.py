@@ -22,7 +22,7 @@ from unvail_model.output import write_atomic
 from .sweep_cells import SUMMARY_METRICS, SweepError, _parse
 
 __all__ = ["POLICY_DESCRIPTIONS", "FIGURE_METRICS", "TARGETS", "write_sweep_report",
-           "write_learner_curve", "read_sweep", "learner_targets"]
+           "write_learner_curve", "read_sweep", "learner_targets", "within_relative"]
 
 #: What each policy does, for the report (``make_policy`` names).
 POLICY_DESCRIPTIONS: dict[str, str] = {
@@ -281,15 +281,37 @@ def _against_expert(rows: list[dict[str, Any]], vectors: Sequence[str], loads: S
                 cells = []
                 for m in ("dropped", "edt_median", "edt", "energy"):
                     r = _get(rows, vec, load, pol, m)
-                    cells.append("–" if r is None else
-                                 f"{_pct(r['relative_difference'], 1)} "
-                                 f"[{_pct(r['relative_ci_low'], 1)}, "
-                                 f"{_pct(r['relative_ci_high'], 1)}]")
+                    cells.append("–" if r is None else _relative_cell(r))
                 lines.append(f"| {vec} | {load:g} | {100 * a['mean']:.2f} % "
                              f"[{100 * a['ci_low']:.2f}, {100 * a['ci_high']:.2f}] | "
                              + " | ".join(cells) + " |")
         lines.append("")
     return lines
+
+
+def _relative_cell(r: dict[str, Any]) -> str:
+    """A summary row's relative difference and interval; where the expert's mean is 0 (a cell
+    where it drops nothing), the policy's own mean instead: "none, as the expert" or how many."""
+    if r["expert_mean"] == 0:
+        return ("none, as the expert" if r["mean"] == 0 else
+                f"{r['mean']:.3g} against none")
+    return (f"{_pct(r['relative_difference'], 1)} [{_pct(r['relative_ci_low'], 1)}, "
+            f"{_pct(r['relative_ci_high'], 1)}]")
+
+
+def within_relative(r: dict[str, Any], limit: float) -> tuple[bool, bool]:
+    """Whether a summary row's policy is within ``limit`` of the expert, by the mean and by the
+    whole 95 % interval of the relative paired difference. Where the expert's mean is 0 (no
+    drops in any of its runs: light load) a relative difference does not exist; the target is
+    then the same, none in any run: the policy's mean 0 (with its interval [0, 0] for the
+    second)."""
+    if r["expert_mean"] == 0:
+        none = r["mean"] == 0
+        return none, none and r["ci_low"] == 0 and r["ci_high"] == 0
+    rel, lo, hi = r["relative_difference"], r["relative_ci_low"], r["relative_ci_high"]
+    point = not math.isnan(rel) and abs(rel) <= limit
+    ci = not (math.isnan(lo) or math.isnan(hi)) and -limit <= lo and hi <= limit
+    return point, ci
 
 
 def learner_targets(rows: list[dict[str, Any]], policy: str) -> dict[str, Any]:
@@ -307,10 +329,9 @@ def learner_targets(rows: list[dict[str, Any]], policy: str) -> dict[str, Any]:
                                and c["ci_low"] >= TARGETS["agreement"])}
     for metric, key in (("dropped", "dropped_2pct"), ("edt_median", "edt_median_2pct")):
         rs = [r for r in mine if r["metric"] == metric]
-        out[f"{key}_point"] = sum(1 for r in rs if not math.isnan(r["relative_difference"])
-                                  and abs(r["relative_difference"]) <= lim)
-        out[f"{key}_ci"] = sum(1 for r in rs if not math.isnan(r["relative_ci_low"])
-                               and -lim <= r["relative_ci_low"] and r["relative_ci_high"] <= lim)
+        met = [within_relative(r, lim) for r in rs]
+        out[f"{key}_point"] = sum(1 for point, _ in met if point)
+        out[f"{key}_ci"] = sum(1 for _, ci in met if ci)
     return out
 
 
@@ -323,7 +344,8 @@ def _targets(rows: list[dict[str, Any]], policies: Sequence[str],
              "Agreement ≥ 99 % in every cell; drops and median EDT within 2 % of the "
              "expert's. *point*: the cells whose mean meets the target; *CI*: the cells "
              "where the whole 95 % interval does (agreement's lower bound ≥ 99 %, the "
-             "relative difference's interval inside ±2 %).", "",
+             "relative difference's interval inside ±2 %). Where the expert drops nothing "
+             "(light load), the drops target is none either, in every run.", "",
              "| learner | cells | agreement ≥ 99 % point / CI | lowest agreement | drops "
              "±2 % point / CI | median EDT ±2 % point / CI | worst cell (agreement) |",
              "|---|---|---|---|---|---|---|"]
