@@ -5,10 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from unvail.pipeline.generalist import GridCollector, ScenarioDistribution, train_generalist
 from unvail.sweeps.sweep import build_spec
 from unvail.sweeps.sweep_cells import RatesVector, run_cell
 from unvail_model.config import scenario_from_file
+from unvail_model.errors import UnvailError
 
 
 def _distribution(config: Path) -> ScenarioDistribution:
@@ -35,6 +38,32 @@ def test_each_run_draws_one_scenario_of_the_distribution(tiny_config: Path) -> N
         seen.add(d.arrival_rates)
     assert len(seen) == 40   # permutations and loads differ from run to run
     assert draws[0].queue_limit == dist.base.queue_limit
+
+
+def test_a_log_uniform_load_draw_gives_light_load_its_share(tiny_config: Path) -> None:
+    """--load-draw log: loads uniform in their logarithm over 0.1..1.5, so about as many runs
+    below 0.39 (the geometric mean) as above; the uniform draw puts 21 % there. Each run's
+    vector and permutation are those of the uniform draw (one draw of the stream each)."""
+    base = scenario_from_file(tiny_config)
+    vecs = (RatesVector("paper", base.arrival_rates),)
+    uni = ScenarioDistribution(base, vecs, 0.1, 1.5)
+    log = ScenarioDistribution(base, vecs, 0.1, 1.5, "log")
+
+    def load(d: ScenarioDistribution, r: int) -> float:
+        return sum(d.draw(r).arrival_rates) / sum(base.arrival_rates)
+
+    lu = [load(uni, r) for r in range(400)]
+    ll = [load(log, r) for r in range(400)]
+    assert all(0.1 - 1e-9 <= x <= 1.5 + 1e-9 for x in lu + ll)
+    gm = (0.1 * 1.5) ** 0.5
+    assert 0.4 < sum(x < gm for x in ll) / 400 < 0.6
+    assert 0.12 < sum(x < gm for x in lu) / 400 < 0.3
+    for r in range(20):   # the same permutation in both: the rates' ranks agree
+        a, b = uni.draw(r).arrival_rates, log.draw(r).arrival_rates
+        assert sorted(range(len(a)), key=a.__getitem__) == sorted(range(len(b)),
+                                                                   key=b.__getitem__)
+    with pytest.raises(UnvailError, match="load draw 'cubic'"):
+        ScenarioDistribution(base, vecs, 0.1, 1.5, "cubic")
 
 
 def test_collector_labels_the_learners_states_with_the_expert(tmp_path: Path,

@@ -29,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--load", default=f"{low}:{high}", metavar="LOW:HIGH",
                    help=f"range of the load drawn per run (default {low}:{high}: the sweep's "
                         "default grid)")
+    p.add_argument("--load-draw", choices=("uniform", "log"), default=g.load_draw,
+                   help="how a run's load is drawn in the range: uniformly, or uniformly in "
+                        f"its logarithm, which gives light load more runs (default "
+                        f"{g.load_draw})")
     p.add_argument("--permutations", type=int, default=0, metavar="P",
                    help="fixed permutations of the configured rates added to the vectors "
                         "drawn from (default 0: every run permutes its vector anyway)")
@@ -73,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     base = scenario_from_file(config)
     extra = [] if args.no_new_rates else new_rates_vectors(Path(config))
     dist = ScenarioDistribution(base, tuple(rate_vectors(base, args.permutations, extra=extra)),
-                                low, high)
+                                low, high, args.load_draw)
     info = train_generalist(dist, args.out, train_runs=args.runs, frames=args.frames,
                             test_runs=args.test_runs, epochs=args.epochs, seed=args.seed,
                             dagger_rounds=args.dagger, dagger_runs=args.dagger_runs,

@@ -42,9 +42,10 @@ class GridPlan:
     """
 
     load: tuple[float, float] = (0.1, 1.5)
+    load_draw: str = "uniform"
     runs: int = 50
     frames: int = 2
-    dagger_rounds: int = 5
+    dagger_rounds: int = 8
     dagger_runs: int = 50
     dagger_frames: int = 4
     dagger_epochs: int = 3
@@ -69,6 +70,9 @@ class GridPlan:
         if not 0 < low <= high:
             raise GridError(f"grid load range {low}..{high}: need 0 < low <= high")
         object.__setattr__(self, "load", (low, high))
+        if self.load_draw not in ("uniform", "log"):
+            raise GridError(f"grid load_draw = {self.load_draw!r} is invalid: allowed uniform "
+                            "or log")
         loads = tuple(float(x) for x in self.sweep_loads)
         if not loads or any(not math.isfinite(x) or x <= 0 for x in loads):
             raise GridError(f"grid sweep_loads = {list(self.sweep_loads)}: give loads > 0")

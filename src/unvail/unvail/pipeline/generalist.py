@@ -36,7 +36,12 @@ from ..sweeps.sweep_cells import RatesVector
 if TYPE_CHECKING:
     from unvail_policy.checkpoint import TrainedModel
 
-__all__ = ["SCENARIO_DRAW", "ScenarioDistribution", "GridCollector", "train_generalist"]
+__all__ = ["LOAD_DRAWS", "SCENARIO_DRAW", "ScenarioDistribution", "GridCollector",
+           "train_generalist"]
+
+#: How a run's load is drawn in ``[load_low, load_high]``: uniformly, or uniformly in its
+#: logarithm (as many runs between 0.1 and 0.3 as between 0.5 and 1.5).
+LOAD_DRAWS = ("uniform", "log")
 
 #: The stream kind of a run's scenario draw (``SeedSequence(seed, spawn_key=(run, kind))``).
 SCENARIO_DRAW = 9_000
@@ -50,6 +55,7 @@ class ScenarioDistribution:
     vectors: tuple[RatesVector, ...]
     load_low: float = 0.1
     load_high: float = 1.5
+    load_draw: str = "uniform"
 
     def __post_init__(self) -> None:
         if not self.vectors:
@@ -57,6 +63,9 @@ class ScenarioDistribution:
         if not 0 < self.load_low <= self.load_high:
             raise UnvailError(f"load range {self.load_low}..{self.load_high}: need "
                               "0 < low <= high")
+        if self.load_draw not in LOAD_DRAWS:
+            raise UnvailError(f"load draw {self.load_draw!r}: choose one of "
+                              f"{', '.join(LOAD_DRAWS)}")
 
     def draw(self, run: int) -> ScenarioConfig:
         """The scenario of run ``run`` (the same every time)."""
@@ -64,15 +73,20 @@ class ScenarioDistribution:
                                                            spawn_key=(run, SCENARIO_DRAW)))
         vec = self.vectors[int(rng.integers(len(self.vectors)))].rates
         order = rng.permutation(len(vec))
-        load = float(rng.uniform(self.load_low, self.load_high))
+        if self.load_draw == "log":
+            load = float(np.exp(rng.uniform(np.log(self.load_low), np.log(self.load_high))))
+        else:
+            load = float(rng.uniform(self.load_low, self.load_high))
         rates = tuple(load * vec[int(i)] for i in order)
         return self.base.replace(arrival_rates=rates, name=f"{self.base.name}_run{run}")
 
     def describe(self) -> dict[str, Any]:
         return {"vectors": {v.label: list(v.rates) for v in self.vectors},
-                "load": [self.load_low, self.load_high], "seed": self.base.seed,
+                "load": [self.load_low, self.load_high], "load_draw": self.load_draw,
+                "seed": self.base.seed,
                 "what": "per run: a vector drawn uniformly, its rates permuted uniformly, "
-                        "scaled by a load uniform in the range"}
+                        "scaled by a load drawn in the range (uniform, or log-uniform: "
+                        "uniform in its logarithm)"}
 
     def samples(self, runs: Sequence[int], frames: int) -> Samples:
         """The expert's states and decisions on ``runs``, each in its drawn scenario."""

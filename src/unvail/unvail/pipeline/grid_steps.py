@@ -51,7 +51,7 @@ def _generalist_step(config_file: Path, out_dir: Path, cfg: PipelineConfig,
 
     plan = _plan(cfg)
     base, vectors = _scenario_and_vectors(cfg, config_file, permutations=0)
-    dist = ScenarioDistribution(base, vectors, *plan.load)
+    dist = ScenarioDistribution(base, vectors, *plan.load, plan.load_draw)
     return train_generalist(
         dist, out_dir, train_runs=plan.runs, frames=plan.frames, test_runs=cfg.test_runs,
         epochs=cfg.epochs, batch_size=cfg.batch_size, seed=cfg.seed,
