@@ -179,7 +179,7 @@ def test_ue_killed_and_restarted_run_is_rerun(graph: Graph, undisturbed: bytes,
     # GIVEN the graph running run 0, recorded by a recorder process
     bag = graph.out.parent / "bag"
     graph.start_recorder(bag)
-    graph.start("-p", "extra_subscribers:=1")
+    graph.start("-p", "extra_subscribers:=1", "-p", "recorder:=true")
     _mid_run_0(graph)
     # WHEN UE 2 is killed (-9) mid-run
     graph.ues[2].kill()
@@ -273,7 +273,7 @@ def test_recorder_killed_is_detected(graph: Graph, tmp_path: Path) -> None:
     # not stop the lockstep: the run is long enough to outlast the liveliness lease)
     graph.overrides({**OVERRIDES, "frames": 40})
     graph.start_recorder(tmp_path / "bag")
-    graph.start("-p", "extra_subscribers:=1", "-p", "rejoin_timeout:=2.0")
+    graph.start("-p", "extra_subscribers:=1", "-p", "recorder:=true", "-p", "rejoin_timeout:=2.0")
     _mid_run_0(graph)
     # WHEN the recorder is killed (-9) and nothing restarts it
     assert graph.recorder is not None

@@ -522,7 +522,7 @@ def test_a_command_published_from_a_client_changes_the_next_decision_and_lands_i
             Parameter("demonstration", value=True)])
         # the BS holds the graph before its first event until /bs/pause says false
         bs, uav, ues = graph_nodes(context, cfg, HumanPolicy(), extra_subscribers=1,
-                                   bs_parameters={"start_paused": True})
+                                   bs_parameters={"start_paused": True, "recorder": True})
         hook = uav._human
         bridge = FoxgloveBridge(port=port, context=context)
         nodes = [recorder, bs, uav, *ues, bridge]

@@ -86,6 +86,8 @@ def test_node_rejects_bad_parameter(ros_domain_id: int) -> None:
 
         with pytest.raises(ConfigError, match=r"telemetry_period' = -3 is invalid: allowed >= 0"):
             BsNode(context=context, parameter_overrides=[Parameter("telemetry_period", value=-3)])
+        with pytest.raises(ConfigError, match=r"'recorder' is true but 'extra_subscribers' is 0"):
+            BsNode(context=context, parameter_overrides=[Parameter("recorder", value=True)])
     finally:
         rclpy.try_shutdown(context=context)
 

@@ -81,6 +81,7 @@ class Graph:
         self.bs = bed.popen("bs", [
             _exe(install, "unvail_bs", "bs_node"), *ros_args, "-p", f"output_dir:={out}",
             "-p", f"extra_subscribers:={1 if bag is not None else 0}",
+            "-p", f"recorder:={'true' if bag is not None else 'false'}",
             "-p", "discovery_timeout:=90.0", *bs_extra], env=env, stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE)
         self.log = StderrLines(self.bs)

@@ -152,7 +152,8 @@ def _graph_nodes(cfg: Any, context: Any) -> tuple[Any, list[Any]]:
     others = [UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=params())]
     others += [UeNode(node_name=f"ue_{i}", context=context,
                       parameter_overrides=params(ue_id=i)) for i in range(cfg.ue_count)]
-    bs = BsNode(context=context, parameter_overrides=params(extra_subscribers=1))
+    bs = BsNode(context=context, parameter_overrides=params(extra_subscribers=1,
+                                                             recorder=True))
     return bs, others
 
 
@@ -172,6 +173,11 @@ class _Lines:
                 self.lines.append(line)
                 self._cond.notify_all()
 
+    def seen(self, pattern: str) -> bool:
+        rx = re.compile(pattern)
+        with self._cond:
+            return any(rx.search(line) for line in self.lines)
+
     def wait_for(self, pattern: str, timeout: float = 60.0) -> re.Match[str]:
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout
@@ -185,6 +191,45 @@ class _Lines:
                 if left <= 0 or not self._thread.is_alive():
                     pytest.fail(f"no line matching {pattern!r}; stderr:\n{''.join(self.lines)}")
                 self._cond.wait(left)
+
+
+def test_recorder_beats_only_once_its_readers_matched_every_writer(
+        tmp_path: Path, ros_domain_id: int) -> None:
+    """The recorder's heartbeat, which a BS with recorder:=true waits for before the first
+    event, begins only once each of its readers has matched its topic's writer: before the
+    graph's nodes exist it is not alive; when it is, every reader has a writer."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+
+    from unvail.bags.recorder_node import BagRecorderNode
+    from unvail_ros import topics
+
+    cfg = PAPER.replace(events_per_frame=100, frames=1, runs=1)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        recorder = BagRecorderNode(tmp_path / "bag", scenario=cfg, context=context)
+        executor = EventsExecutor(context=context)
+        executor.add_node(recorder)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:   # a second of spinning with no writer: never alive
+            executor.spin_once(timeout_sec=0.05)
+        assert recorder.count_publishers(topics.RECORDER_ALIVE) == 0
+        assert recorder._alive is None
+        # WHEN the graph's nodes (not started: the BS waits for its extra subscriber) appear
+        bs, others = _graph_nodes(cfg, context)
+        for node in (bs, *others):
+            executor.add_node(node)
+        _spin_until(executor, lambda: recorder._alive is not None, timeout=30.0)
+        # THEN it beats, and each of its readers has its writer
+        assert all(s.get_publisher_count() >= 1 for s in recorder._subs)
+        executor.shutdown()
+        recorder.close()
+        for node in (*others, bs, recorder):
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -208,7 +253,12 @@ def test_recorder_process_records_the_graph_and_closes_on_signal(
         from unvail_ros.topics import all_topics
 
         lines.wait_for(rf"recording {len(all_topics(cfg.ue_count))} topics")  # the graph's
-        # WHEN the graph runs in this process (the BS waits for the recorder to match)
+        expected = run_scenario(cfg, engine="direct", policy=ExpertPolicy(),
+                                bag=tmp_path / "direct")
+        want_counts = _counts(tmp_path / "direct")
+        total = sum(len(v) for v in want_counts.values())
+        # WHEN the graph runs in this process (the BS waits for the recorder to match, to be
+        # alive and to tell its progress: recorder:=true)
         context = Context()
         rclpy.init(context=context)
         try:
@@ -223,15 +273,30 @@ def test_recorder_process_records_the_graph_and_closes_on_signal(
             executor.add_node(bs)
             executor.spin_until_future_complete(bs.done, timeout_sec=120)
             assert bs.done.done() and bs.exit_code == 0
+            # The BS ended each run once the recorder held its X2 and relay records; the
+            # other topics' last messages may still be on their way (or resent until
+            # acknowledged), so the writers stay until the recorder says it holds them all: a
+            # writer destroyed earlier takes its unacknowledged messages with it
+            try:
+                _spin_until(executor, lambda: lines.seen(rf"recorded {total} messages"),
+                            timeout=60.0)
+                complete = True
+            except pytest.fail.Exception:
+                complete = False
             executor.shutdown()
             for node in (*others, bs):
                 node.destroy_node()
         finally:
             rclpy.try_shutdown(context=context)
-        expected = run_scenario(cfg, engine="direct", policy=ExpertPolicy(),
-                                bag=tmp_path / "direct")
-        total = sum(len(v) for v in _counts(tmp_path / "direct").values())
-        lines.wait_for(rf"recorded {total} messages")
+        if not complete:
+            # say which topics came short: close the bag and count it
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+            got_counts = _counts(bag) if (bag / "metadata.yaml").exists() else {}
+            short = {t: (len(got_counts.get(t, [])), len(v)) for t, v in want_counts.items()
+                     if len(got_counts.get(t, [])) != len(v)}
+            pytest.fail(f"the recorder holds fewer messages than published; (got, want) per "
+                        f"topic: {short}; its log:\n{''.join(lines.lines)}")
         # AND it gets the signal
         proc.send_signal(sig)
         proc.wait(timeout=30)

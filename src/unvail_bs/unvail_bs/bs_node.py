@@ -79,6 +79,7 @@ class BsNode(Lookahead, GraphNode):
         self.n = s.ue_count
         self._decision_delay = s.decision_delay
         self.first_run, self.extra_subscribers = p.first_run, p.extra_subscribers
+        self.expect_recorder = p.recorder
         self.discovery_timeout, self.telemetry_period = p.discovery_timeout, p.telemetry_period
         self.max_attempts, self.output_dir, self.resume = p.max_attempts, p.output_dir, p.resume
         timeouts = {"response_timeout": p.response_timeout, "rejoin_timeout": p.rejoin_timeout}
@@ -190,6 +191,7 @@ class BsNode(Lookahead, GraphNode):
             recorder = self._watch.peers["recorder"]
             self._recording = RecorderConfirmation(
                 self, seen=lambda: recorder.seen, held=lambda: self._watch.held,
+                expected=self.expect_recorder,
                 on_gap=lambda why: self._inconsistent("recorder", topics.RECORDER_PROGRESS,
                                                       why),
                 on_recorded=lambda reason: self._end_run(reason, recorded=True))
@@ -223,8 +225,17 @@ class BsNode(Lookahead, GraphNode):
                                bsr_subs=self._bsr_subs,
                                relay_sub=self._relay_sub) + self.session_end.missing()
 
+    def _recorder_missing(self) -> list[str]:
+        """With ``recorder``: what of the recorder the BS has not seen yet (its heartbeat, its
+        /recorder/progress writer), so that every run waits for it from the first event on,
+        however short the run and however late its first heartbeat would have come."""
+        if not self.expect_recorder or self._recording is None:
+            return []
+        return self._recording.missing()
+
     def _poll_ready(self) -> None:
-        missing = self.missing_matches() or self._watch.not_alive()
+        missing = (self.missing_matches() or self._watch.not_alive()
+                   or self._recorder_missing())
         if not missing:
             self._ready_timer.cancel()
             self.destroy_timer(self._ready_timer)
@@ -235,7 +246,10 @@ class BsNode(Lookahead, GraphNode):
             self.get_logger().error(
                 f"gave up waiting for the graph after {self.discovery_timeout:.0f} s; not "
                 f"matched: {'; '.join(missing[:6])}. Start the UE nodes (ue_id 0..{self.n - 1}) "
-                "and the UAV node with the same parameter file and ROS_DOMAIN_ID.")
+                "and the UAV node with the same parameter file and ROS_DOMAIN_ID"
+                + ("; the recorder too (ros2 run unvail recorder_node), or set recorder:=false "
+                   "if another tool records" if any(m.startswith("/recorder/") for m in missing)
+                   else "") + ".")
             self.exit_code = EXIT_NOT_READY
             topic = missing[0].split(":")[0]
             self.failure = Failure(

@@ -24,6 +24,7 @@ class BsParameters:
     resume: bool
     max_attempts: int
     session_watchers: int
+    recorder: bool = False
 
 
 def declare_bs_parameters(node: Any) -> BsParameters:
@@ -33,6 +34,10 @@ def declare_bs_parameters(node: Any) -> BsParameters:
             "seconds to wait for every protocol topic to be matched before giving up")
     declare(node, "extra_subscribers", 0,
             "extra subscribers (e.g. a recorder) every topic must have before starting")
+    declare(node, "recorder", False,
+            "a unvail recorder (recorder_node) is one of the extra subscribers: wait for its "
+            "heartbeat and /recorder/progress before the first event, and end each run only "
+            "once it holds all of it (a graph that exits 0 has a complete bag)")
     declare(node, "first_run", 0, "index of the first run (runs first_run .. +runs-1)")
     declare(node, "telemetry_period", 10,
             "poll every UE, and ask for its position, every this many events; 0: off")
@@ -60,6 +65,10 @@ def declare_bs_parameters(node: Any) -> BsParameters:
     for k, v in timeouts.items():
         if not v > 0:
             raise ConfigError(f"parameter '{k}' = {v} is invalid: allowed > 0 (wall seconds)")
+    recorder = bool(get(node, "recorder"))
+    if recorder and extra < 1:
+        raise ConfigError("parameter 'recorder' is true but 'extra_subscribers' is 0: the "
+                          "recorder is an extra subscriber; set extra_subscribers:=1 (or more)")
     watchers = int(get(node, "session_watchers"))
     if watchers < 0:
         raise ConfigError(f"parameter 'session_watchers' = {watchers} is invalid: allowed >= 0 "
@@ -74,4 +83,4 @@ def declare_bs_parameters(node: Any) -> BsParameters:
                           "the output_dir of the BS to continue")
     return BsParameters(out, discovery, extra, first_run, telemetry,
                         timeouts["response_timeout"], timeouts["rejoin_timeout"], resume,
-                        attempts, watchers)
+                        attempts, watchers, recorder)

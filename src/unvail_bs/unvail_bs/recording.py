@@ -24,8 +24,9 @@ class RecorderConfirmation:
     last relay is in, while the BS waits for the recorder to hold all of it."""
 
     def __init__(self, node: Any, *, seen: Callable[[], bool], held: Callable[[], bool],
-                 on_gap: Callable[[str], None], on_recorded: Callable[[str], None]) -> None:
-        self._seen, self._held = seen, held
+                 on_gap: Callable[[str], None], on_recorded: Callable[[str], None],
+                 expected: bool = False) -> None:
+        self._seen, self._held, self._expected = seen, held, expected
         self._on_gap, self._on_recorded = on_gap, on_recorded
         self._unpack = RecordCodec(topics.Record(topics.RECORDER_PROGRESS,
                                                  topics.PROGRESS_FIELDS)).unpacker()
@@ -38,9 +39,21 @@ class RecorderConfirmation:
         self._recorded = 0.0           # events of the attempt it holds, as it last said
 
     def watched(self) -> bool:
-        """Whether the recorder is watched (its liveliness was seen) and tells what it holds:
-        then each run ends only once it holds all of it."""
-        return self._seen() and self._sub.get_publisher_count() > 0
+        """Whether each run ends only once the recorder holds all of it: always when the BS
+        expects a recorder (its ``recorder`` parameter: it waited for it before the first
+        event, and a recorder lost later holds the graph like any node); else once its
+        liveliness was seen and it tells what it holds (a recorder the BS was not told of is
+        waited for only if it was seen in time)."""
+        return self._expected or (self._seen() and self._sub.get_publisher_count() > 0)
+
+    def missing(self) -> list[str]:
+        """What of an expected recorder is not seen yet (start-up)."""
+        out = []
+        if not self._seen():
+            out.append(f"{topics.RECORDER_ALIVE}: the recorder not alive yet")
+        if self._sub.get_publisher_count() == 0:
+            out.append(f"{topics.RECORDER_PROGRESS}: no writer yet (the recorder)")
+        return out
 
     def begin(self, run: int, attempt: int) -> None:
         """An attempt begins: nothing of it is held yet."""

@@ -102,6 +102,11 @@ def subscription_qos(offered: list[Any]) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else RECORDER_QOS.durability)
 
 
+#: Seconds between two looks, at start-up, at whether every recorded graph topic has a writer
+#: matched to the recorder's reader (then its heartbeat begins: ``_look_matched``).
+MATCH_LOOK_S = 0.02
+
+
 class BagRecorderNode(GraphNode):
     """Records topics into the bag at ``bag_path`` (created here; an existing path is refused).
 
@@ -148,8 +153,9 @@ class BagRecorderNode(GraphNode):
         self.bag = BagWriter(path, custom_data=bag_custom_data(
             scenario, engine=engine, recording=str(get(self, "recording")) or None))
         self.path = self.bag.path
-        # Its DDS liveliness tells the BS this recorder lives (docs/faults.md).
-        self._alive = start_alive(self, graph_topics.RECORDER_ALIVE)
+        # Its heartbeat tells the BS this recorder lives (docs/faults.md); it begins once
+        # the recorder is ready (_look_matched).
+        self._alive: Any = None
         # What it holds of the attempt it records, for the BS: /recorder/progress (only when
         # it records both /x2/scheduling and /uav/relay; see _start_progress).
         self._progress: _Progress | None = None
@@ -180,6 +186,15 @@ class BagRecorderNode(GraphNode):
         if status > 0:
             self.create_timer(status, self._log_status, clock=steady)
         self._start_progress()
+        # Ready = a writer matched on each of the graph's topics it records, as its readers
+        # see them; then its heartbeat begins. A BS told of a recorder (recorder:=true) waits
+        # for that heartbeat before the first event, so nothing of the run is published
+        # before the recorder takes it. (A writer can count the reader matched before the
+        # reader has matched the writer; a volatile reader matched late then never gets what
+        # was written before: a run shorter than that lag lost every telemetry message.)
+        base = graph_topics.all_topics(self.n)
+        self._unmatched = [s for s in self._subs if s.topic_name in base]
+        self._match_timer = self.create_timer(MATCH_LOOK_S, self._look_matched, clock=steady)
         self.get_logger().info(f"recording {len(self._subs)} topics into {self.path}"
                                + (" (and every topic discovered)" if self.discover_all else ""))
 
@@ -247,6 +262,17 @@ class BagRecorderNode(GraphNode):
             self._pending.discard(name)
             self.get_logger().info(f"recording {name} ({msgtype})")
         self._start_progress()
+
+    def _look_matched(self) -> None:
+        self._unmatched = [s for s in self._unmatched if s.get_publisher_count() == 0]
+        if self._unmatched or self._alive is not None:
+            return
+        self._match_timer.cancel()
+        self.destroy_timer(self._match_timer)
+        self._alive = start_alive(self, graph_topics.RECORDER_ALIVE)
+        self.get_logger().info(f"ready: a writer matched on each of the graph's topics "
+                               f"({len(self._subs)} recorded); alive on "
+                               f"{graph_topics.RECORDER_ALIVE}")
 
     def _log_status(self) -> None:
         counts = self.bag.counts

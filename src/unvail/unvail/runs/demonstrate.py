@@ -238,7 +238,8 @@ def run_demonstration(scenario: ScenarioConfig, *, out_dir: str | Path, bag: str
         teleop = TeleopNode(context=context, script=entries, parameter_overrides=_parameters(
             scenario, real_time_factor=factor))
         bs = BsNode(context=context, parameter_overrides=_parameters(
-            scenario, first_run=first_run, extra_subscribers=1, real_time_factor=factor,
+            scenario, first_run=first_run, extra_subscribers=1, recorder=True,
+            real_time_factor=factor,
             **common))
         nodes += [bs, uav, *ues, teleop]
         bs.drive_clocks([uav, *ues, recorder])

@@ -294,7 +294,8 @@ def _run_graph(scenario: ScenarioConfig, result: EmulationResult, policy: str | 
             recorder = BagRecorderNode(bag, scenario=scenario, context=context)
             nodes.append(recorder)
         bs, uav, ues = graph_nodes(context, scenario, pol, first_run=first_run,
-                                   extra_subscribers=extra, telemetry_period=telemetry_period)
+                                   extra_subscribers=extra, telemetry_period=telemetry_period,
+                                   bs_parameters={"recorder": bool(extra)})
         nodes += [bs, uav, *ues]
         if result.trace is not None:
             bs.trace = result.trace

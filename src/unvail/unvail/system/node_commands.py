@@ -120,7 +120,8 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     commands["uav"] = uav
     bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
           "-p", f"output_dir:={options.out}",
-          "-p", f"extra_subscribers:={1 if options.bag or options.recorder_elsewhere else 0}"]
+          "-p", f"extra_subscribers:={1 if options.bag or options.recorder_elsewhere else 0}",
+          "-p", f"recorder:={'true' if options.bag or options.recorder_elsewhere else 'false'}"]
     watchers = session_watchers(options, scenario.ue_count)
     if watchers:
         bs += ["-p", f"session_watchers:={watchers}"]
