@@ -35,6 +35,7 @@ class Launcher:
         env = dict(os.environ)
         env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the launcher sets it for its nodes
         self.shm_before = shm_files()
+        self._aligned = False
         self.shm_of_nodes: set[str] = set()
         self.shm_inodes: dict[str, set[int]] = {}
         self.install, self.domain_arg = str(install), f"ROS_DOMAIN_ID={domain_id}"
@@ -64,7 +65,17 @@ class Launcher:
 
     def pids(self) -> dict[str, int]:
         line = self.wait_for(r"^launched \d+ node processes")
-        return {m[1]: int(m[2]) for m in re.finditer(r"(\w+) pid (\d+)", line)}
+        pids = {m[1]: int(m[2]) for m in re.finditer(r"(\w+) pid (\d+)", line)}
+        if not self._aligned:
+            # The launcher takes its own listing a moment after this process took
+            # shm_before (its Python start-up): a file another graph's process created in
+            # between is, for the launcher, not one of its nodes' to clean. Once the nodes
+            # run, count such files as there before, unless this launch's processes use them.
+            self._aligned = True
+            now = shm_files()
+            ours = shm_files_of([self.proc.pid, *pids.values()])
+            self.shm_before |= {n for n in now - self.shm_before if n not in ours}
+        return pids
 
     def note_shm(self, pids: dict[str, int]) -> None:
         """Note the shared-memory files the nodes use (other processes on this machine
