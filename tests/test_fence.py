@@ -119,24 +119,46 @@ def _nodes(context: Any) -> tuple[Any, Any, list[Any]]:
     return bs, uav, ues
 
 
-def test_stale_answers_are_refused_and_wrong_ones_detected(context: Any) -> None:
+def _run(context: Any, bs: Any, uav: Any, ues: list[Any]) -> None:
+    """Run the in-process graph until the BS is done, tracing its events; then destroy it."""
     from rclpy.experimental import EventsExecutor
 
     from unvail_ros.node_main import spin_until_done
 
-    # GIVEN the in-process graph with a UE and a UAV that forge answers at chosen events
-    bs, uav, ues = _nodes(context)
     bs.trace = []
     executor = EventsExecutor(context=context)
     try:
         for n in (bs, uav, *ues):
             executor.add_node(n)
-        # WHEN it runs
         spin_until_done(executor, bs.done)
     finally:
         executor.shutdown()
         for n in (bs, uav, *ues):
             n.destroy_node()
+
+
+def _graph_with(context: Any, cfg: Any, ue_class: type, **bs_overrides: Any
+                ) -> tuple[Any, Any, list[Any]]:
+    """The BS, the UAV and the UEs of ``cfg``, UE ``UE`` of ``ue_class``."""
+    from unvail_bs.bs_node import BsNode
+    from unvail_uav.uav_node import UavNode
+    from unvail_ue.ue_node import UeNode
+
+    bs = BsNode(context=context, parameter_overrides=_parameters(cfg, **bs_overrides))
+    uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
+    ues = [(ue_class if i == UE else UeNode)(
+        node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
+        for i in range(cfg.ue_count)]
+    return bs, uav, ues
+
+
+def test_stale_answers_are_refused_and_wrong_ones_detected(context: Any) -> None:
+
+
+    # GIVEN the in-process graph with a UE and a UAV that forge answers at chosen events
+    bs, uav, ues = _nodes(context)
+    # WHEN it runs
+    _run(context, bs, uav, ues)
     # THEN both wrong answers were detected where they were given, each made a new attempt
     kinds = [(k, node, where) for k, node, _, where in bs._watch.detected]
     up = ues[UE].forged_uplink_event
@@ -157,11 +179,7 @@ def test_stale_answers_are_refused_and_wrong_ones_detected(context: Any) -> None
 
 
 def test_an_uplink_for_a_grant_never_sent_is_detected(context: Any) -> None:
-    from rclpy.experimental import EventsExecutor
 
-    from unvail_bs.bs_node import BsNode
-    from unvail_ros.node_main import spin_until_done
-    from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
 
     cfg = CFG.replace(frames=2)
@@ -180,22 +198,9 @@ def test_an_uplink_for_a_grant_never_sent_is_detected(context: Any) -> None:
                                                     1.0, 12345.0))
 
     # GIVEN the in-process graph with a UE that sends an uplink no grant asked for
-    bs = BsNode(context=context, parameter_overrides=_parameters(cfg))
-    uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
-    ues = [(StrayUplinkUe if i == UE else UeNode)(
-        node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
-        for i in range(cfg.ue_count)]
-    bs.trace = []
-    executor = EventsExecutor(context=context)
-    try:
-        for n in (bs, uav, *ues):
-            executor.add_node(n)
-        # WHEN it runs
-        spin_until_done(executor, bs.done)
-    finally:
-        executor.shutdown()
-        for n in (bs, uav, *ues):
-            n.destroy_node()
+    bs, uav, ues = _graph_with(context, cfg, StrayUplinkUe)
+    # WHEN it runs
+    _run(context, bs, uav, ues)
     # THEN the stray uplink was detected, named by its own event, and the run re-run once
     stray = ues[UE].stray_event
     assert stray >= forged_at
@@ -209,11 +214,7 @@ def test_an_uplink_for_a_grant_never_sent_is_detected(context: Any) -> None:
 
 
 def test_an_alive_ue_that_does_not_answer_makes_the_bs_re_run(context: Any) -> None:
-    from rclpy.experimental import EventsExecutor
 
-    from unvail_bs.bs_node import BsNode
-    from unvail_ros.node_main import spin_until_done
-    from unvail_uav.uav_node import UavNode
     from unvail_ue.ue_node import UeNode
 
     cfg = CFG.replace(frames=2)
@@ -233,23 +234,10 @@ def test_an_alive_ue_that_does_not_answer_makes_the_bs_re_run(context: Any) -> N
 
     # GIVEN the in-process graph with a UE whose frame-1 announcement never comes, and short
     # timeouts (an answer is due within 0.3 s; the BS waits 0.5 s more)
-    bs = BsNode(context=context, parameter_overrides=_parameters(
-        cfg, response_timeout=0.3, rejoin_timeout=0.5))
-    uav = UavNode(context=context, policy=ExpertPolicy(), parameter_overrides=_parameters(cfg))
-    ues = [(SilentUe if i == UE else UeNode)(
-        node_name=f"ue_{i}", context=context, parameter_overrides=_parameters(cfg, ue_id=i))
-        for i in range(cfg.ue_count)]
-    bs.trace = []
-    executor = EventsExecutor(context=context)
-    try:
-        for n in (bs, uav, *ues):
-            executor.add_node(n)
-        # WHEN it runs
-        spin_until_done(executor, bs.done)
-    finally:
-        executor.shutdown()
-        for n in (bs, uav, *ues):
-            n.destroy_node()
+    bs, uav, ues = _graph_with(context, cfg, SilentUe, response_timeout=0.3,
+                               rejoin_timeout=0.5)
+    # WHEN it runs
+    _run(context, bs, uav, ues)
     # THEN the stall was detected, named by the UE and its topic, and the run re-run once
     assert ues[UE].silenced == 1
     where = f"run 0 attempt 1 frame 1 event {cfg.events_per_frame}"

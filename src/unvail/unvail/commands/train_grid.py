@@ -16,6 +16,7 @@ from pathlib import Path
 
 from unvail_model.errors import UnvailError
 
+from ..pipeline.config import LOAD_DRAWS
 from ..pipeline.grid_steps import GridPlan
 
 __all__ = ["add_arguments", "run"]
@@ -29,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--load", default=f"{low}:{high}", metavar="LOW:HIGH",
                    help=f"range of the load drawn per run (default {low}:{high}: the sweep's "
                         "default grid)")
-    p.add_argument("--load-draw", choices=("uniform", "log"), default=g.load_draw,
+    p.add_argument("--load-draw", choices=LOAD_DRAWS, default=g.load_draw,
                    help="how a run's load is drawn in the range: uniformly, or uniformly in "
                         f"its logarithm, which gives light load more runs (default "
                         f"{g.load_draw})")

@@ -16,8 +16,13 @@ from unvail_model.errors import UnvailError
 from ..runs.evaluate import DEFAULT_FIRST_RUN
 from ..runs.runner import ENGINES
 
-__all__ = ["PipelineConfig", "PipelineError", "GridPlan", "GridError", "DEMO", "REPRODUCE",
-           "DAGGER_DEFAULTS"]
+__all__ = ["LOAD_DRAWS", "PipelineConfig", "PipelineError", "GridPlan", "GridError", "DEMO",
+           "REPRODUCE", "DAGGER_DEFAULTS"]
+
+
+#: How a run's load is drawn in the generalist's range: uniformly, or uniformly in its
+#: logarithm (as many runs between 0.1 and 0.39 as between 0.39 and 1.5).
+LOAD_DRAWS = ("uniform", "log")
 
 
 class GridError(UnvailError):
@@ -70,9 +75,9 @@ class GridPlan:
         if not 0 < low <= high:
             raise GridError(f"grid load range {low}..{high}: need 0 < low <= high")
         object.__setattr__(self, "load", (low, high))
-        if self.load_draw not in ("uniform", "log"):
-            raise GridError(f"grid load_draw = {self.load_draw!r} is invalid: allowed uniform "
-                            "or log")
+        if self.load_draw not in LOAD_DRAWS:
+            raise GridError(f"grid load_draw = {self.load_draw!r} is invalid: allowed "
+                            + " or ".join(LOAD_DRAWS))
         loads = tuple(float(x) for x in self.sweep_loads)
         if not loads or any(not math.isfinite(x) or x <= 0 for x in loads):
             raise GridError(f"grid sweep_loads = {list(self.sweep_loads)}: give loads > 0")

@@ -32,16 +32,13 @@ from unvail_model.output import write_json_atomic
 from unvail_model.samples import SampleRecorder, Samples, concat_samples, expert_samples
 
 from ..sweeps.sweep_cells import RatesVector
+from .config import LOAD_DRAWS
 
 if TYPE_CHECKING:
     from unvail_policy.checkpoint import TrainedModel
 
 __all__ = ["LOAD_DRAWS", "SCENARIO_DRAW", "ScenarioDistribution", "GridCollector",
            "train_generalist"]
-
-#: How a run's load is drawn in ``[load_low, load_high]``: uniformly, or uniformly in its
-#: logarithm (as many runs between 0.1 and 0.3 as between 0.5 and 1.5).
-LOAD_DRAWS = ("uniform", "log")
 
 #: The stream kind of a run's scenario draw (``SeedSequence(seed, spawn_key=(run, kind))``).
 SCENARIO_DRAW = 9_000

@@ -118,10 +118,11 @@ def node_commands(options: LaunchOptions, scenario: ScenarioConfig,
     if options.model is not None:
         uav += ["-p", f"uav:model_path:={options.model}"]
     commands["uav"] = uav
+    recorded = bool(options.bag or options.recorder_elsewhere)   # a unvail recorder records
     bs = [str(executables["bs_node"]), *common, *telemetry, "-r", "__node:=bs",
           "-p", f"output_dir:={options.out}",
-          "-p", f"extra_subscribers:={1 if options.bag or options.recorder_elsewhere else 0}",
-          "-p", f"recorder:={'true' if options.bag or options.recorder_elsewhere else 'false'}"]
+          "-p", f"extra_subscribers:={1 if recorded else 0}",
+          "-p", f"recorder:={'true' if recorded else 'false'}"]
     watchers = session_watchers(options, scenario.ue_count)
     if watchers:
         bs += ["-p", f"session_watchers:={watchers}"]
