@@ -1,5 +1,6 @@
 """The separate-process graph's speed with Fast DDS's default transports (shared memory and
-UDP) against UDP only (``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``), side by side in one run.
+UDP, ``unvail launch --transport shm``) against UDP on the loopback only (``--transport udp``,
+the default), side by side in one run.
 
     python benchmarks/transports.py [--repeat 6] [--frames 4] [--config config/paper.yaml]
 
@@ -29,19 +30,19 @@ from unvail.system.launch import LaunchOptions, launch
 with tempfile.TemporaryDirectory(prefix="unvail-transports-") as d:
     out = Path(d) / "out"
     res = launch(LaunchOptions(config=Path(sys.argv[1]), out=out, runs=1,
-                               frames=int(sys.argv[2]), progress=False), log=lambda line: None)
+                               frames=int(sys.argv[2]), progress=False,
+                               transport=sys.argv[3]), log=lambda line: None)
     s = json.loads((out / "summary.json").read_text())
     print(json.dumps({"events_per_second": s["events_per_second"], "exit_code": res.exit_code}))
 """
-KINDS = {"default": {}, "udp only": {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}}
+KINDS = {"shm": "shm", "udp": "udp"}
 
 
 def _measure(kind: str, config: Path, frames: int) -> float:
-    env = {**os.environ, **KINDS[kind]}
+    env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)
-    if kind == "default":
-        env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
-    done = subprocess.run([sys.executable, "-c", CHILD, str(config), str(frames)], env=env,
+    done = subprocess.run([sys.executable, "-c", CHILD, str(config), str(frames), KINDS[kind]],
+                          env=env,
                           capture_output=True, text=True, timeout=900, check=False)
     lines = [ln for ln in done.stdout.splitlines() if ln.startswith("{")]
     if done.returncode != 0 or not lines or json.loads(lines[-1])["exit_code"] != 0:
@@ -69,9 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     for kind, values in got.items():
         print(f"{kind:9s} median {statistics.median(values):8.0f} "
               f"({min(values):.0f}-{max(values):.0f})")
-    pairs = statistics.median(u / d for d, u in zip(got["default"], got["udp only"],
-                                                    strict=True))
-    print(f"udp only / default, median of pair ratios: {pairs:.3f}")
+    pairs = statistics.median(u / d for d, u in zip(got["shm"], got["udp"], strict=True))
+    print(f"udp / shm, median of pair ratios: {pairs:.3f}")
     return 0
 
 

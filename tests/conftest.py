@@ -125,7 +125,8 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) ->
 
 
 @pytest.fixture
-def colcon_env(colcon_install: Path, ros_domain_id: int) -> Callable[..., dict[str, str]]:
+def colcon_env(colcon_install: Path, ros_domain_id: int,
+               tmp_path_factory: pytest.TempPathFactory) -> Callable[..., dict[str, str]]:
     """Return ``make_env(**overrides)``: an environment for running the colcon-built
     executables as separate processes, like a shell that sourced ``install/setup.bash``.
 
@@ -134,13 +135,26 @@ def colcon_env(colcon_install: Path, ros_domain_id: int) -> Callable[..., dict[s
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST so the processes find each other. A test that
     joins their graph from its own process must set LOCALHOST too before creating its
     Context. ``make_env`` reads os.environ when called, so call it inside the test.
+
+    ``make_env(transport="udp")``: the transports ``unvail launch`` gives its nodes by
+    default (UDP on the loopback only, no shared memory: ``unvail.system.dds.choose_transport``)
+    for tests that kill or stop a node and start it again.
     """
     from unvail.system.colcon import install_env
+    from unvail.system.dds import choose_transport
 
-    def make_env(**overrides: str) -> dict[str, str]:
+    def make_env(transport: str | None = None, **overrides: str) -> dict[str, str]:
         env = install_env(colcon_install)
         env["ROS_DOMAIN_ID"] = str(ros_domain_id)
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        if transport is not None:
+            profile = tmp_path_factory.getbasetemp() / "fastdds_profile.xml"
+            settings, _ = choose_transport(transport, dict(env), {}, profile)
+            for key, value in settings.items():
+                if value is None:
+                    env.pop(key, None)
+                else:
+                    env[key] = value
         env.update(overrides)
         return env
 

@@ -140,7 +140,7 @@ def wait_for(condition: Callable[[], bool], timeout: float, what: str,
 @pytest.fixture
 def graph(colcon_install: Path, colcon_env: Callable[..., dict[str, str]], repo_root: Path,
           tmp_path: Path) -> Iterator[Graph]:
-    g = Graph(colcon_install, colcon_env(), repo_root / "config" / "paper.yaml",
+    g = Graph(colcon_install, colcon_env(transport="udp"), repo_root / "config" / "paper.yaml",
               tmp_path / "out")
     try:
         yield g

@@ -353,10 +353,11 @@ def test_unvail_launch_foxglove_flown_from_a_client(
     try:
         pids = launcher.pids()
         assert "foxglove" in pids
-        # (the bridge runs with UDPv4 as Fast DDS's builtin transports:
-        # unvail.system.node_commands.VIEWER_TRANSPORTS)
+        # (the bridge runs on the nodes' transports, UDP on the loopback only:
+        # unvail.system.dds.choose_transport)
         environ = (Path("/proc") / str(pids["foxglove"]) / "environ").read_bytes()
-        assert b"FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in environ.split(b"\0")
+        profile = f"FASTRTPS_DEFAULT_PROFILES_FILE={out / 'fastdds_profile.xml'}".encode()
+        assert profile in environ.split(b"\0")
         launcher.wait_for(rf"Foxglove: open ws://127\.0\.0\.1:{port}.*watch and fly")
         # THEN it is paced for a person and waits for the go
         launcher.wait_for(r"paced at real_time_factor 10 for a person watching")

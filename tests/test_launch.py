@@ -1,8 +1,9 @@
 """`unvail launch`: the separate-process graph from one command, as a real process.
 
-Its frames equal the direct engine's; SIGINT and SIGTERM are forwarded and leave no process
-and no Fast DDS shared-memory file behind; a recorder killed mid-run leaves a bag that the
-launcher recovers and every reader opens."""
+Its frames equal the direct engine's; its nodes talk UDP on the loopback only by default (no
+shared memory, no socket on another address); SIGINT and SIGTERM are forwarded and leave no
+process and no Fast DDS shared-memory file behind; a recorder killed mid-run leaves a bag that
+the launcher recovers and every reader opens."""
 
 from __future__ import annotations
 
@@ -35,6 +36,8 @@ class Launcher:
         env = dict(os.environ)
         env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the launcher sets it for its nodes
         self.shm_before = shm_files()
+        self.shared_memory = "--transport" in args and \
+            args[args.index("--transport") + 1] == "shm"
         self._aligned = False
         self.shm_of_nodes: set[str] = set()
         self.shm_inodes: dict[str, set[int]] = {}
@@ -92,6 +95,9 @@ class Launcher:
         launcher because another process used them when it cleaned up (port files are shared
         by every domain on the host: a process of another graph, say a chaos trial, may map
         one the nodes used, and leave it when it is killed after the launcher ended)."""
+        if not self.shared_memory:   # UDP only (the default): none to leave
+            assert not self.shm_of_nodes, f"a UDP-only launch's nodes mapped {self.shm_of_nodes}"
+            return []
         assert self.shm_of_nodes, "the nodes used no shared memory?"
         kept: set[str] = set()
         for line in self.lines:
@@ -155,6 +161,22 @@ class Launcher:
                         kill(pid, signal.SIGKILL)
 
 
+def _udp_addresses(pid: int) -> set[str]:
+    """The local addresses of the UDP sockets process ``pid`` has open."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            if (m := re.match(r"socket:\[(\d+)\]$", os.readlink(fd))) is not None:
+                inodes.add(m[1])
+    addresses = set()
+    for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
+        cols = line.split()
+        if cols[9] in inodes:
+            ip = bytes.fromhex(cols[1].split(":")[0])[::-1]
+            addresses.add(".".join(str(b) for b in ip))
+    return addresses
+
+
 def _gone(pid: int) -> bool:
     """The process and its process group (each node leads its own) no longer exist."""
     for probe in (os.kill, os.killpg):
@@ -189,8 +211,15 @@ def test_launch_equals_direct_engine(launch: Callable[..., Launcher], tiny_confi
     pids = launcher.pids()
     launcher.wait_for(r"^run 0 frame 0:")
     launcher.note_shm(pids)
+    # THEN its nodes talk UDP on the loopback only: no Fast DDS shared memory, no socket on
+    # another address (a node restarted after SIGKILL gets what is sent to its ports)
+    addresses = {name: _udp_addresses(pid) for name, pid in pids.items()}
+    assert all(a == {"127.0.0.1"} for a in addresses.values()), addresses
+    assert launcher.shm_of_nodes == set()
+    assert (out / "fastdds_profile.xml").is_file()
+    assert "UDP on the loopback only" in launcher.output()
     code = launcher.finish()
-    # THEN it exits with the BS's code, printed one line per frame
+    # AND it exits with the BS's code, printed one line per frame
     assert code == 0, launcher.output()
     assert sorted(pids) == sorted(["bs", "uav", *(f"ue_{i}" for i in range(5))])
     assert len([ln for ln in launcher.lines if re.match(r"run 0 frame \d+:", ln)]) == 6
@@ -204,12 +233,15 @@ def test_launch_equals_direct_engine(launch: Callable[..., Launcher], tiny_confi
     assert launcher.shm_left() == []
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(("sig", "transport"), [(signal.SIGINT, "shm"), (signal.SIGTERM, "udp")],
+                         ids=["SIGINT-shm", "SIGTERM-udp"])
 def test_signal_is_forwarded_and_nothing_is_left(launch: Callable[..., Launcher],
-                                                 tmp_path: Path, sig: int) -> None:
-    # GIVEN a launch far from its end
+                                                 tmp_path: Path, sig: int,
+                                                 transport: str) -> None:
+    # GIVEN a launch far from its end (with Fast DDS's shared memory, or UDP only)
     out = tmp_path / "out"
-    launcher = launch("--runs", "5", "--frames", "50", "--out", str(out))
+    launcher = launch("--runs", "5", "--frames", "50", "--out", str(out),
+                      "--transport", transport)
     pids = launcher.pids()
     launcher.wait_for(r"^run 0 frame 1:")
     launcher.note_shm(pids)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from unvail.system.dds import choose_discovery
+from unvail.system.dds import UDP_LOOPBACK_PROFILE, choose_discovery, choose_transport
 from unvail.system.errors import LaunchError
 from unvail.system.launch import LaunchOptions, launch, node_commands
 from unvail.system.node_commands import check_split, expand_nodes, nodes_here
@@ -169,3 +169,32 @@ def test_the_bs_waits_for_the_session_watchers_of_the_other_hosts(context: objec
         assert not any("session watcher" in line for line in bs.missing_matches())
     finally:
         bs.destroy_node()
+
+
+def test_the_transport_settings_follow_the_flag_then_the_environment(tmp_path: Path) -> None:
+    here = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": None}
+    profile = tmp_path / "out" / "fastdds_profile.xml"
+    # the default, the whole graph here: UDP on the loopback, by a profile the range keeps
+    env, phrase = choose_transport(None, here, {}, profile)
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(profile)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"   # LOCALHOST would add shm
+    assert env["FASTDDS_BUILTIN_TRANSPORTS"] is None
+    assert profile.read_text() == UDP_LOOPBACK_PROFILE
+    assert "<useBuiltinTransports>false</useBuiltinTransports>" in UDP_LOOPBACK_PROFILE
+    assert "UDP on the loopback only" in phrase
+    # part of the graph here (other hosts): UDP on every interface
+    env, phrase = choose_transport("udp", {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}, {},
+                                   tmp_path / "unused.xml")
+    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
+    assert "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env and not (tmp_path / "unused.xml").exists()
+    # shm: Fast DDS's defaults, whatever the environment set
+    env, phrase = choose_transport("shm", here, {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"},
+                                   profile)
+    assert env == {"FASTRTPS_DEFAULT_PROFILES_FILE": None, "FASTDDS_DEFAULT_PROFILES_FILE": None,
+                   "FASTDDS_BUILTIN_TRANSPORTS": None}
+    # no flag and an environment that chose: kept as it is
+    env, phrase = choose_transport(None, here, {"FASTRTPS_DEFAULT_PROFILES_FILE": "/my.xml"},
+                                   profile)
+    assert env == {} and "FASTRTPS_DEFAULT_PROFILES_FILE" in phrase
+    with pytest.raises(LaunchError, match=r"--transport 'tcp' is invalid: allowed udp, shm"):
+        choose_transport("tcp", here, {}, profile)

@@ -55,6 +55,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--static-peers", default=None, metavar="ADDRS",
                    help="ROS_STATIC_PEERS of the nodes: the other hosts' addresses, "
                         "comma-separated (default: the environment's)")
+    p.add_argument("--transport", default=None, choices=("udp", "shm"),
+                   help="Fast DDS transports of the nodes: udp (UDP only; on the loopback "
+                        "for the whole graph here) or shm (Fast DDS's default: shared memory "
+                        "and UDP; a node killed with SIGKILL and restarted can stop getting "
+                        "data, docs/faults.md). Default: the environment's if it sets "
+                        "FASTRTPS_DEFAULT_PROFILES_FILE or FASTDDS_BUILTIN_TRANSPORTS, else udp")
     p.add_argument("--policy", default=None, help="the UAV's policy (default: config)")
     p.add_argument("--model", default=None, help="checkpoint folder for --policy bc or rl")
     p.add_argument("--telemetry-period", type=int, default=None,
@@ -96,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         model=args.model, bs_parameters=bs,
         nodes=None if args.nodes is None else tuple(args.nodes.split(",")),
         recorder_elsewhere=args.recorder_elsewhere, other_hosts=args.other_hosts,
-        discovery_range=args.discovery_range,
-        static_peers=args.static_peers, install_base=args.install_base, grace=args.grace,
+        discovery_range=args.discovery_range, static_peers=args.static_peers,
+        transport=args.transport, install_base=args.install_base, grace=args.grace,
         progress=not args.quiet)
     return launch(options).exit_code

@@ -18,7 +18,8 @@ from pathlib import Path
 from .errors import LaunchError
 
 __all__ = [
-    "choose_domain_id", "choose_discovery", "DISCOVERY_RANGES", "free_domain_id",
+    "choose_domain_id", "choose_discovery", "choose_transport", "DISCOVERY_RANGES", "TRANSPORTS",
+    "UDP_LOOPBACK_PROFILE", "free_domain_id",
     "domain_in_use", "shm_files", "shm_files_of", "shm_leftovers", "clean_shm", "ShmCleanup",
 ]
 
@@ -244,3 +245,90 @@ def clean_shm(before: set[str], directory: Path = _SHM_DIR) -> ShmCleanup:
 
 
 # -- the nodes ------------------------------------------------------------------------------------
+
+
+#: The nodes' Fast DDS transports (``unvail launch --transport``): ``udp`` UDP only (for the
+#: whole graph on this host: on the loopback only, ``UDP_LOOPBACK_PROFILE``), ``shm`` Fast DDS's
+#: own choice (shared memory between processes of one host, and UDP).
+TRANSPORTS = ("udp", "shm")
+
+#: Environment variables by which a user chooses Fast DDS's transports; one set and no
+#: ``--transport`` given: the environment's choice is kept.
+_TRANSPORT_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                        "FASTDDS_BUILTIN_TRANSPORTS")
+
+#: A Fast DDS profile: UDPv4 on 127.0.0.1 only, discovery by unicast to this host's
+#: well-known ports of participants 0..31 (Fast DDS's default, 0..3, leaves the fifth process
+#: of a graph unfound by the sixth; measured); no shared memory. rmw_fastrtps's LOCALHOST
+#: range adds shared memory itself, so the nodes run it with
+#: ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``, which leaves the profile as it is (measured: no
+#: ``fastrtps_*`` segment mapped, every socket on 127.0.0.1). Why not shared memory: Fast DDS
+#: 2.14's port of a process killed with SIGKILL is taken over by the next process of the same
+#: participant id, and writers that had it open can keep writing into the dead one's segment:
+#: a respawned node matches every writer and gets nothing from some of them
+#: (eProsima/Fast-DDS issues 5053, 5469; docs/faults.md). Over UDP the new process's socket
+#: gets what is sent to the port, and reliable retransmission refills what a stopped process's
+#: socket could not hold.
+UDP_LOOPBACK_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by unvail launch (unvail.system.dds.UDP_LOOPBACK_PROFILE): UDPv4 on 127.0.0.1
+     only, no shared memory; use it with ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>unvail_udp_loopback</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="unvail_udp_loopback" is_default_profile="true">
+      <rtps>
+        <userTransports><transport_id>unvail_udp_loopback</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
+def choose_transport(asked: str | None, discovery: Mapping[str, str | None],
+                     environ: Mapping[str, str], profile_path: Path
+                     ) -> tuple[dict[str, str | None], str]:
+    """The nodes' transport settings (a mapping of environment variables to values, None:
+    unset; they override ``discovery``'s) and a phrase saying what they are.
+
+    ``asked``: ``--transport``; None: the environment's when it sets one of Fast DDS's
+    transport variables, else ``udp``. ``udp`` with LOCALHOST discovery writes
+    ``UDP_LOOPBACK_PROFILE`` to ``profile_path`` (atomically) and runs the nodes with it and
+    the SUBNET range (the profile keeps them on the loopback); with another range (other hosts)
+    ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``."""
+    if asked is None:
+        mine = [k for k in _TRANSPORT_VARIABLES if environ.get(k, "").strip()]
+        if mine:
+            return {}, f"transports of the environment's {', '.join(mine)}"
+        asked = "udp"
+    asked = asked.lower()
+    if asked not in TRANSPORTS:
+        raise LaunchError(f"--transport {asked!r} is invalid: allowed {', '.join(TRANSPORTS)}")
+    unset: dict[str, str | None] = {k: None for k in _TRANSPORT_VARIABLES}
+    if asked == "shm":
+        return unset, "Fast DDS's default transports (shared memory and UDP)"
+    if discovery.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        return {**unset, "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}, "UDP only (no shared memory)"
+    from unvail_model.output import write_atomic
+
+    profile_path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(profile_path, UDP_LOOPBACK_PROFILE)
+    return ({**unset, "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile_path),
+             "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": None},
+            f"UDP on the loopback only, no shared memory (Fast DDS profile {profile_path})")

@@ -6,7 +6,11 @@ and, with a bag, the recorder. ``launch`` (the ROS 2 launch system) is not insta
 this module is the launcher, and it adds what a plain ``&`` loop lacks:
 
 - isolation: ``ROS_DOMAIN_ID`` (a domain no process on this host uses, or the one asked for)
-  and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, as the tests set them;
+  and discovery on this host only (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, as the tests
+  set it);
+- transports: UDP only by default (``--transport udp``: for the whole graph here, on the
+  loopback, a Fast DDS profile in ``<out>/fastdds_profile.xml``), not Fast DDS's shared memory,
+  which can leave a restarted node deaf to some writers (``unvail.system.dds.choose_transport``);
 - progress: one line per finished frame, read from the BS's ``frames.csv`` as it grows;
 - signals: SIGINT or SIGTERM goes to the BS first (it finishes the current event and writes
   ``summary.json``), then the other nodes are stopped; a second signal sends SIGTERM to every
@@ -61,7 +65,7 @@ from unvail_model.errors import UnvailError
 from unvail_model.signals import stop_signals
 
 from .colcon import cached_install, executable, find_sourced, install_env
-from .dds import choose_discovery, choose_domain_id, clean_shm, shm_files
+from .dds import choose_discovery, choose_domain_id, choose_transport, clean_shm, shm_files
 from .errors import LaunchError
 from .node_commands import (
     BAG_PATH,
@@ -95,6 +99,9 @@ EXIT_NOT_READY = 3
 #: restarted again (it fails on its own: a bad parameter, an existing bag path).
 QUICK_DEATH_S = 5.0
 RESPAWN_LIMIT = 3
+#: The nodes' Fast DDS profile with ``--transport udp`` for the whole graph here, in ``--out``
+#: (``unvail.system.dds.UDP_LOOPBACK_PROFILE``).
+TRANSPORT_PROFILE = "fastdds_profile.xml"
 
 
 @dataclass
@@ -177,9 +184,11 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     domain_id, domain_from = choose_domain_id(options.domain_id, os.environ)
     discovery, discovery_phrase = choose_discovery(
         options.discovery_range, options.static_peers, os.environ, whole_graph=here is None)
+    transport, transport_phrase = choose_transport(
+        options.transport, discovery, os.environ, options.out.resolve() / TRANSPORT_PROFILE)
     executables, env = _executables(options, say)
     env = {**env, "ROS_DOMAIN_ID": str(domain_id), "PYTHONUNBUFFERED": "1"}
-    for key, setting in discovery.items():
+    for key, setting in {**discovery, **transport}.items():
         if setting is None:
             env.pop(key, None)
         else:
@@ -191,7 +200,11 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
         frames_csv.unlink()  # a stale file would be shown as progress until the BS replaces it
     logs = options.out / "logs"
     commands = node_commands(options, scenario, executables)
-    viewer_env = {**VIEWER_TRANSPORTS, **env}
+    # the viewer on shared memory only when the nodes are (then UDPv4, see VIEWER_TRANSPORTS)
+    shared = not any(env.get(k) for k in ("FASTRTPS_DEFAULT_PROFILES_FILE",
+                                          "FASTDDS_DEFAULT_PROFILES_FILE",
+                                          "FASTDDS_BUILTIN_TRANSPORTS"))
+    viewer_env = {**VIEWER_TRANSPORTS, **env} if shared else env
     nodes = {name: NodeProcess(name, cmd, viewer_env if name == "foxglove" else env,
                                logs / f"{name}.log")
              for name, cmd in commands.items()}
@@ -224,8 +237,8 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
             for n in [*others, *([recorder] if recorder else []), *([bs] if bs else [])]:
                 result.pids[n.name] = n.start()
             say(f"launched {len(nodes)} node processes on ROS_DOMAIN_ID={domain_id} "
-                f"({domain_from}; {discovery_phrase}): " + ", ".join(f"{k} pid {v}"
-                                                       for k, v in result.pids.items()))
+                f"({domain_from}; {discovery_phrase}; {transport_phrase}): "
+                + ", ".join(f"{k} pid {v}" for k, v in result.pids.items()))
             if elsewhere or options.recorder_elsewhere:
                 expected = [*elsewhere, *(["recorder"] if options.recorder_elsewhere else [])]
                 say(f"expected on other hosts, on ROS_DOMAIN_ID={domain_id}: "

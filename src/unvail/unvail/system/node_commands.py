@@ -30,7 +30,9 @@ __all__ = ["LaunchOptions", "node_commands", "uav_policy", "real_time_factor", "
 GRACE_S = 10.0
 #: The recorder's parameter that names its bag folder.
 BAG_PATH = "bag_path"
-#: The Foxglove bridge's process runs with Fast DDS's builtin transports set to UDPv4. Under a
+#: With ``--transport shm`` (the nodes on Fast DDS's default transports), the Foxglove
+#: bridge's process runs with Fast DDS's builtin transports set to UDPv4 (with the default
+#: ``--transport udp`` it runs on the nodes' UDP-on-the-loopback profile). Under a
 #: chaos run beside it (SIGSTOP and kill -9 of other graphs' processes: Fast DDS numbers its
 #: shared-memory ports host-wide, and a port a stopped or killed process held can stop
 #: delivering, eProsima/Fast-DDS#5469), the bridge's best-effort readers got nothing in 2 of 6
@@ -85,6 +87,10 @@ class LaunchOptions:
     #: ``ROS_STATIC_PEERS``: addresses of the other hosts (``;``-separated); None: the
     #: environment's (dropped for the whole graph on LOCALHOST by default)
     static_peers: str | None = None
+    #: Fast DDS's transports for the nodes (``unvail.system.dds.choose_transport``): ``udp``
+    #: (no shared memory; on the loopback for the whole graph here) or ``shm`` (Fast DDS's
+    #: default); None: the environment's if it sets them, else ``udp``
+    transport: str | None = None
 
 
 def _ros_value(value: object) -> str:
