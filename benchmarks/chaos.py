@@ -3,7 +3,7 @@ undisturbed bytes or an honest failure (issue 16).
 
     python benchmarks/chaos.py [--trials 5] [--faults 2:3] [--seed 0] [--runs 2] [--frames 6]
                                [--config config/paper.yaml] [--out DIR] [--load K] [--jobs 1]
-                               [--deadline 300] [--domain-ids LO:HI] [--install-base DIR]
+                               [--deadline 480] [--domain-ids LO:HI] [--install-base DIR]
                                [--keep-bags] [--verbose]
 
 Per trial, a fault schedule is drawn from a ``numpy`` Generator seeded by ``(seed, trial)``,
@@ -92,7 +92,12 @@ HOLD_WINDOW_S = 5.0
 #: A SIGSTOP at least this long is surely noticed (the heartbeat lease is 2 s): the BS
 #: holds the graph and re-runs, so a ``hold`` or ``rerun`` timing may follow it.
 NOTICED_STOP_S = 2.5
-DEADLINE_S = 300.0
+#: A trial that has not exited after this long is a hang. It must be longer than the BS's own
+#: bound on one run, or an honest end would be counted as a hang: ``max_attempts`` (10)
+#: attempts, each ending at worst with a node that does not answer for ``response_timeout`` +
+#: ``rejoin_timeout`` (5 + 30 s), is 350 s beside the runs' own time (a trial of seed 2424
+#: on a956a0b was cut at 300 s in its 10th attempt).
+DEADLINE_S = 480.0
 OK, HONEST, WRONG = "ok", "honest failure", "WRONG"
 _POLL_S = 0.02
 
