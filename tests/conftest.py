@@ -141,7 +141,7 @@ def colcon_env(colcon_install: Path, ros_domain_id: int,
     for tests that kill or stop a node and start it again.
     """
     from unvail.system.colcon import install_env
-    from unvail.system.dds import choose_transport
+    from unvail.system.dds import apply_settings, choose_transport
 
     def make_env(transport: str | None = None, **overrides: str) -> dict[str, str]:
         env = install_env(colcon_install)
@@ -149,12 +149,7 @@ def colcon_env(colcon_install: Path, ros_domain_id: int,
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         if transport is not None:
             profile = tmp_path_factory.getbasetemp() / "fastdds_profile.xml"
-            settings, _ = choose_transport(transport, dict(env), {}, profile)
-            for key, value in settings.items():
-                if value is None:
-                    env.pop(key, None)
-                else:
-                    env[key] = value
+            apply_settings(env, choose_transport(transport, dict(env), {}, profile)[0])
         env.update(overrides)
         return env
 

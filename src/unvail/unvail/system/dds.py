@@ -19,7 +19,7 @@ from .errors import LaunchError
 
 __all__ = [
     "choose_domain_id", "choose_discovery", "choose_transport", "DISCOVERY_RANGES", "TRANSPORTS",
-    "UDP_LOOPBACK_PROFILE", "free_domain_id",
+    "UDP_LOOPBACK_PROFILE", "TRANSPORT_VARIABLES", "apply_settings", "free_domain_id",
     "domain_in_use", "shm_files", "shm_files_of", "shm_leftovers", "clean_shm", "ShmCleanup",
 ]
 
@@ -254,7 +254,7 @@ TRANSPORTS = ("udp", "shm")
 
 #: Environment variables by which a user chooses Fast DDS's transports; one set and no
 #: ``--transport`` given: the environment's choice is kept.
-_TRANSPORT_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+TRANSPORT_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
                         "FASTDDS_BUILTIN_TRANSPORTS")
 
 #: A Fast DDS profile: UDPv4 on 127.0.0.1 only, discovery by unicast to this host's
@@ -313,14 +313,14 @@ def choose_transport(asked: str | None, discovery: Mapping[str, str | None],
     the SUBNET range (the profile keeps them on the loopback); with another range (other hosts)
     ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``."""
     if asked is None:
-        mine = [k for k in _TRANSPORT_VARIABLES if environ.get(k, "").strip()]
+        mine = [k for k in TRANSPORT_VARIABLES if environ.get(k, "").strip()]
         if mine:
             return {}, f"transports of the environment's {', '.join(mine)}"
         asked = "udp"
     asked = asked.lower()
     if asked not in TRANSPORTS:
         raise LaunchError(f"--transport {asked!r} is invalid: allowed {', '.join(TRANSPORTS)}")
-    unset: dict[str, str | None] = {k: None for k in _TRANSPORT_VARIABLES}
+    unset: dict[str, str | None] = {k: None for k in TRANSPORT_VARIABLES}
     if asked == "shm":
         return unset, "Fast DDS's default transports (shared memory and UDP)"
     if discovery.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
@@ -332,3 +332,14 @@ def choose_transport(asked: str | None, discovery: Mapping[str, str | None],
     return ({**unset, "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile_path),
              "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": None},
             f"UDP on the loopback only, no shared memory (Fast DDS profile {profile_path})")
+
+
+def apply_settings(env: dict[str, str], settings: Mapping[str, str | None]) -> dict[str, str]:
+    """``env`` with ``settings`` (``choose_discovery``'s, ``choose_transport``'s) applied: a
+    value set, None unset. Returns ``env``."""
+    for key, value in settings.items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    return env

@@ -65,7 +65,15 @@ from unvail_model.errors import UnvailError
 from unvail_model.signals import stop_signals
 
 from .colcon import cached_install, executable, find_sourced, install_env
-from .dds import choose_discovery, choose_domain_id, choose_transport, clean_shm, shm_files
+from .dds import (
+    TRANSPORT_VARIABLES,
+    apply_settings,
+    choose_discovery,
+    choose_domain_id,
+    choose_transport,
+    clean_shm,
+    shm_files,
+)
 from .errors import LaunchError
 from .node_commands import (
     BAG_PATH,
@@ -188,11 +196,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
         options.transport, discovery, os.environ, options.out.resolve() / TRANSPORT_PROFILE)
     executables, env = _executables(options, say)
     env = {**env, "ROS_DOMAIN_ID": str(domain_id), "PYTHONUNBUFFERED": "1"}
-    for key, setting in {**discovery, **transport}.items():
-        if setting is None:
-            env.pop(key, None)
-        else:
-            env[key] = setting
+    apply_settings(env, {**discovery, **transport})
     options.out.mkdir(parents=True, exist_ok=True)
     frames_csv = options.out / "frames.csv"
     if frames_csv.exists() and "resume" not in options.bs_parameters and \
@@ -201,9 +205,7 @@ def launch(options: LaunchOptions, *, log: Callable[[str], None] | None = None) 
     logs = options.out / "logs"
     commands = node_commands(options, scenario, executables)
     # the viewer on shared memory only when the nodes are (then UDPv4, see VIEWER_TRANSPORTS)
-    shared = not any(env.get(k) for k in ("FASTRTPS_DEFAULT_PROFILES_FILE",
-                                          "FASTDDS_DEFAULT_PROFILES_FILE",
-                                          "FASTDDS_BUILTIN_TRANSPORTS"))
+    shared = not any(env.get(k) for k in TRANSPORT_VARIABLES)
     viewer_env = {**VIEWER_TRANSPORTS, **env} if shared else env
     nodes = {name: NodeProcess(name, cmd, viewer_env if name == "foxglove" else env,
                                logs / f"{name}.log")
